@@ -7,6 +7,11 @@ The five confounder knobs run from 0 (off: the correlation is absent from train)
 (paper-like strength). They shape only *which scenes are drawn* in ``train``/``val``; the
 expert's causal mechanism (what makes it brake, turn or slow down) never depends on them.
 See ``causalvad.world.scenario`` for exactly what each knob does.
+
+``decorrelated=true`` turns the world into the *oracle world* (``causalvad.world.oracle``):
+train/val keep every cause's rate under the knobs but draw the causes independently of each
+other; the counterfactual suites are unchanged. It is not a knob (not in ``KNOBS``, not in the
+samples' context knobs); a decorrelated store's frames carry ``scene_decorrelated: true``.
 """
 
 from __future__ import annotations
@@ -56,6 +61,9 @@ class WorldConfig:
     intersection_decel: float = 1.0
     co_occurrence: float = 1.0
     map_inertia: float = 1.0
+    # The oracle world (the audit's positive control): train/val latents drawn as a product of
+    # the default world's marginals, so no confounder survives; see causalvad.world.oracle.
+    decorrelated: bool = False
 
     # Expert and simulation.
     sim_hz: int = 10  # kinematic-bicycle / agent integration rate; samples are taken at 2 Hz
@@ -69,6 +77,8 @@ class WorldConfig:
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or not 0.0 <= float(value) <= 1.0:
                 raise ConfigError(f"world config field {name!r} is {value!r}; expected a number in [0, 1]")
+        if not isinstance(self.decorrelated, bool):
+            raise ConfigError(f"world config field 'decorrelated' is {self.decorrelated!r}; expected true or false")
         for name in ("num_train", "num_val", "num_cf"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"world config field {name!r} is {getattr(self, name)}; expected a count >= 0")

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from causalvad.config import ConfigError, to_dict
-from causalvad.world.config import SPLITS, WorldConfig, check_split
+from causalvad.world.config import SPLITS, TRAIN_SPLITS, WorldConfig, check_split
 
 GENERATOR = "causalvad.world/1"
 
@@ -29,11 +29,15 @@ def shard_counts(cfg: WorldConfig, split: str) -> list[int]:
 
 
 def generate_shard(cfg: WorldConfig, split: str, shard: int, num_samples: int) -> list:
-    """The ``num_samples`` DrivingSamples of shard ``shard`` of ``split``."""
+    """The ``num_samples`` DrivingSamples of shard ``shard`` of ``split`` (the oracle world's
+    latents for train/val when ``cfg.decorrelated``; see ``causalvad.world.oracle``)."""
     from causalvad.world.frames import build_frames
+    from causalvad.world.oracle import decorrelated_latents
     from causalvad.world.scenario import build_scene, draw_latents
     from causalvad.world.simulate import SceneFailed, run_scene
 
+    oracle = bool(cfg.decorrelated) and split in TRAIN_SPLITS  # the suites keep their draws
+    draw = decorrelated_latents if oracle else draw_latents
     split_id = SPLITS.index(split)
     samples = []
     scene_no = 0
@@ -43,7 +47,7 @@ def generate_shard(cfg: WorldConfig, split: str, shard: int, num_samples: int) -
             draw_seq, sensor_seq = seq.spawn(2)
             rng = np.random.default_rng(draw_seq)
             num_frames = int(rng.integers(cfg.min_frames, cfg.max_frames + 1))
-            latents = draw_latents(rng, cfg, split, num_frames)
+            latents = draw(rng, cfg, split, num_frames)
             scene = build_scene(rng, cfg, latents)
             try:
                 sim = run_scene(scene, cfg.collision_margin)
@@ -51,12 +55,25 @@ def generate_shard(cfg: WorldConfig, split: str, shard: int, num_samples: int) -
                 continue
             name = f"{split}-{shard:05d}-{scene_no:04d}"
             take = min(num_frames, num_samples - len(samples))
-            samples += build_frames(sim, cfg, split, scene_no, name, take, cfg.sensors, sensor_seq)
+            frames = build_frames(sim, cfg, split, scene_no, name, take, cfg.sensors, sensor_seq)
+            if oracle:  # only then: the default world's context (and so its shard bytes) stays as it was
+                for sample in frames:
+                    sample.context["scene_decorrelated"] = True
+            samples += frames
             break
         scene_no += 1
         if scene_no > 50 * max(1, num_samples):
             raise RuntimeError(f"split {split!r} shard {shard}: could not draw collision-free scenes")
     return samples
+
+
+def _meta_config(cfg: WorldConfig) -> dict:
+    """The config a manifest records. ``decorrelated`` only when true: stores written before
+    the field existed keep a matching meta, so they still resume and verify."""
+    config = to_dict(cfg)
+    if not config.get("decorrelated"):
+        config.pop("decorrelated", None)
+    return config
 
 
 def _work(args):
@@ -75,6 +92,13 @@ def generate_world(out_dir, cfg: WorldConfig, splits: list[str] | None = None, p
     from causalvad.data.store import StoreError, StoreWriter
 
     cfg.validate()
+    if not isinstance(cfg.seed, int) or cfg.seed < 0:
+        raise ConfigError(f"world seed is {cfg.seed!r} (--seed / seed=); expected 0 or a positive integer")
+    if Path(out_dir).is_file():
+        raise StoreError(f"--out {out_dir} is a file; expected a store folder (one sub-folder per split)")
+    if any((Path(out_dir) / name).exists() for name in ("last.pt", "log.jsonl")):
+        raise StoreError(f"--out {out_dir} is a training run folder (it holds last.pt or log.jsonl); "
+                         "write the world to its own folder, e.g. worlds/NAME")
     splits = list(splits) if splits else list(SPLITS)
     for split in splits:
         check_split(split)
@@ -91,7 +115,7 @@ def generate_world(out_dir, cfg: WorldConfig, splits: list[str] | None = None, p
     writers, jobs = {}, []
     for split in splits:
         counts = shard_counts(cfg, split)
-        meta = {"generator": GENERATOR, "seed": cfg.seed, "config": to_dict(cfg)}
+        meta = {"generator": GENERATOR, "seed": cfg.seed, "config": _meta_config(cfg)}
         writers[split] = StoreWriter(out, split, meta, num_shards=len(counts))
         jobs += [(cfg, split, i, n) for i, n in enumerate(counts) if not writers[split].has_shard(i)]
     total = sum(n for *_, n in jobs)

@@ -25,6 +25,17 @@ nothing to condition on is None.
     whose speed changes by more than 1 m/s within the 3 s future           (ego inertia)
   cv_error_3s (m): mean distance at 3 s between the expert and a constant-velocity
     extrapolation of its ego status                                        (ego inertia)
+
+Marginals, to hold two worlds side by side (``format_world_stats_compare``: the oracle world
+must match the default here while its conditionals above stop differing):
+
+  intersection_rate, crosswalk_rate, pedestrian_rate, barriers_rate, cones_rate: share of
+    frames with one in range
+  scene_junction_rate, scene_crosswalk_rate, scene_brake_event_rate (lead braking or crossing
+    traffic drawn), scene_lead_braking_rate, scene_crossing_traffic_rate,
+    scene_pedestrians_rate, scene_barriers_rate, scene_cones_rate, scene_cut_in_rate: scene-level
+  scene_p_brake_event_given_junction, scene_p_brake_event_given_no_junction: scene-level
+  boxes_per_frame, boxes_<class>: mean number of boxes in range per frame, in all and per class
 """
 
 from __future__ import annotations
@@ -34,6 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
+from causalvad.geometry import DETECTION_CLASSES
 from causalvad.world.config import SPLITS
 
 ROWS = (
@@ -48,7 +60,15 @@ ROWS = (
     ("cut_in_rate", "{:.3f}"), ("jaywalk_rate", "{:.3f}"), ("lead_braking_rate", "{:.3f}"),
     ("crossing_traffic_rate", "{:.3f}"), ("construction_rate", "{:.3f}"), ("decel_rate", "{:.3f}"),
     ("mean_abs_speed_change", "{:.3f}"), ("p_speed_change_midblock", "{:.3f}"), ("cv_error_3s", "{:.3f}"),
-)
+    ("intersection_rate", "{:.3f}"), ("crosswalk_rate", "{:.3f}"), ("pedestrian_rate", "{:.3f}"),
+    ("barriers_rate", "{:.3f}"), ("cones_rate", "{:.3f}"),
+    ("scene_junction_rate", "{:.3f}"), ("scene_crosswalk_rate", "{:.3f}"), ("scene_brake_event_rate", "{:.3f}"),
+    ("scene_lead_braking_rate", "{:.3f}"), ("scene_crossing_traffic_rate", "{:.3f}"),
+    ("scene_pedestrians_rate", "{:.3f}"), ("scene_barriers_rate", "{:.3f}"), ("scene_cones_rate", "{:.3f}"),
+    ("scene_cut_in_rate", "{:.3f}"),
+    ("scene_p_brake_event_given_junction", "{:.3f}"), ("scene_p_brake_event_given_no_junction", "{:.3f}"),
+    ("boxes_per_frame", "{:.2f}"),
+) + tuple((f"boxes_{name}", "{:.2f}") for name in DETECTION_CLASSES)
 
 
 def _read_split(root: Path, split: str) -> dict:
@@ -56,7 +76,7 @@ def _read_split(root: Path, split: str) -> dict:
 
     store = open_store(root, split)
     manifest = store.manifest
-    commands, futures, status, contexts, scenes = [], [], [], [], []
+    commands, futures, status, contexts, scenes, labels = [], [], [], [], [], []
     for index in range(manifest["num_shards"]):
         path = root / split / manifest["shards"][str(index)]["file"]
         try:
@@ -66,10 +86,12 @@ def _read_split(root: Path, split: str) -> dict:
                 status.append(npz["ego_status"])
                 contexts += [json.loads(str(c)) for c in npz["context"]]
                 scenes += [str(x) for x in npz["scene"]]
+                labels.append(npz["labels"])
         except (KeyError, ValueError, OSError) as e:
             raise StoreError(f"shard {path} cannot be read for world statistics: {e}") from None
     return {"command": np.concatenate(commands), "ego_future": np.concatenate(futures),
-            "ego_status": np.concatenate(status), "context": contexts, "scene": scenes}
+            "ego_status": np.concatenate(status), "context": contexts, "scene": scenes,
+            "labels": np.concatenate(labels)}
 
 
 def _rate(values: np.ndarray, given: np.ndarray | None = None):
@@ -111,6 +133,10 @@ def split_stats(data: dict) -> dict:
 
     s_ped, s_cw = scene_flag("scene_pedestrians"), scene_flag("scene_crosswalk")
     s_cones, s_barriers = scene_flag("scene_cones"), scene_flag("scene_barriers")
+    s_junction = np.array([c.get("road_type") in ("intersection", "t_junction") for c in scene_ctx])
+    s_event = scene_flag("scene_lead_braking") | scene_flag("scene_crossing_traffic")
+    labels = data.get("labels")
+    counts = np.bincount(labels, minlength=len(DETECTION_CLASSES)) / len(ctx) if labels is not None else None
     cv = data["ego_status"][:, 0:2] * 3.0
     cv_error = np.linalg.norm(data["ego_future"][:, -1] - cv, axis=1)
     return {
@@ -131,6 +157,17 @@ def split_stats(data: dict) -> dict:
         "construction_rate": _rate(flag("construction")), "decel_rate": _rate(decel),
         "mean_abs_speed_change": float(np.abs(speed_change).mean()),
         "p_speed_change_midblock": _rate(speed_changed, midblock), "cv_error_3s": float(cv_error.mean()),
+        "intersection_rate": _rate(inter), "crosswalk_rate": _rate(cw), "pedestrian_rate": _rate(ped),
+        "barriers_rate": _rate(barriers), "cones_rate": _rate(cones),
+        "scene_junction_rate": _rate(s_junction), "scene_crosswalk_rate": _rate(s_cw), "scene_brake_event_rate": _rate(s_event),
+        "scene_lead_braking_rate": _rate(scene_flag("scene_lead_braking")),
+        "scene_crossing_traffic_rate": _rate(scene_flag("scene_crossing_traffic")),
+        "scene_pedestrians_rate": _rate(s_ped), "scene_barriers_rate": _rate(s_barriers), "scene_cones_rate": _rate(s_cones),
+        "scene_cut_in_rate": _rate(scene_flag("scene_cut_in")),
+        "scene_p_brake_event_given_junction": _rate(s_event, s_junction),
+        "scene_p_brake_event_given_no_junction": _rate(s_event, ~s_junction),
+        **({} if counts is None else {"boxes_per_frame": float(counts.sum()),
+                                      **{f"boxes_{name}": float(counts[i]) for i, name in enumerate(DETECTION_CLASSES)}}),
     }
 
 
@@ -148,15 +185,45 @@ def world_stats(root) -> dict:
 
 def format_world_stats(stats: dict) -> str:
     """A table: one row per statistic, one column per split."""
-    splits = list(stats)
-    names = [name for name, _ in ROWS]
-    width = max(len(n) for n in names) + 2
-    cols = [max(10, len(s) + 2) for s in splits]
-    lines = ["statistic".ljust(width) + "".join(s.rjust(c) for s, c in zip(splits, cols))]
+    return _table({split: stats[split] for split in stats})
+
+
+def _table(columns: dict) -> str:
+    """One row per statistic of ROWS, one column per entry of ``columns`` ({header: stats})."""
+    headers = list(columns)
+    width = max(len(name) for name, _ in ROWS) + 2
+    cols = [max(10, len(h) + 2) for h in headers]
+    lines = ["statistic".ljust(width) + "".join(h.rjust(c) for h, c in zip(headers, cols))]
     for name, fmt in ROWS:
         cells = []
-        for split, c in zip(splits, cols):
-            value = stats[split].get(name)
+        for header, c in zip(headers, cols):
+            value = columns[header].get(name)
             cells.append(("-" if value is None else fmt.format(value)).rjust(c))
         lines.append(name.ljust(width) + "".join(cells))
     return "\n".join(lines)
+
+
+def compare_world_stats(root_a, root_b) -> dict:
+    """Both stores' statistics over the splits they share (in SPLITS order).
+
+    Returns {"a": {"root": str, "stats": {split: ...}}, "b": {...}, "splits": [shared splits]}.
+    Raises StoreError when a root holds no split or the two share none.
+    """
+    from causalvad.data.store import StoreError
+
+    stats_a, stats_b = world_stats(root_a), world_stats(root_b)
+    shared = [split for split in stats_a if split in stats_b]
+    if not shared:
+        raise StoreError(f"{root_a} (splits {', '.join(stats_a)}) and {root_b} (splits {', '.join(stats_b)}) share no split to compare")
+    return {"a": {"root": str(root_a), "stats": {s: stats_a[s] for s in shared}},
+            "b": {"root": str(root_b), "stats": {s: stats_b[s] for s in shared}}, "splits": shared}
+
+
+def format_world_stats_compare(compared: dict) -> str:
+    """Two worlds side by side: columns "A train", "B train", "A val", "B val", ... (A and B
+    named on the first two lines), rows as in ``format_world_stats``."""
+    columns = {}
+    for split in compared["splits"]:
+        columns[f"A {split}"] = compared["a"]["stats"][split]
+        columns[f"B {split}"] = compared["b"]["stats"][split]
+    return f"A = {compared['a']['root']}\nB = {compared['b']['root']}\n" + _table(columns)
