@@ -1,0 +1,85 @@
+"""The planners an audit scores: a trained run, the two baselines, and the expert.
+
+  RUN (folder) or RUN/last.pt   a trained VAD / CausalVAD, its *final* checkpoint. Never best.pt:
+                                best.pt is chosen on val, which is one of the splits the audit
+                                scores, so it would flatter the planner.
+  constant-velocity, ego-mlp    ``eval.evaluate.baseline_predictions`` (the ego-MLP is trained on
+                                the world's train split once and cached beside it).
+  expert                        plan = the sample's own ``ego_future``: response error 0, ratio 1,
+                                sensitivity 0, event score 1; the reference point of every table.
+
+``Planner.predict(store)`` returns ``{'token': (N,) str, 'plan': (N, 6, 2) m}`` in store order.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from causalvad.eval.evaluate import BASELINES
+
+EXPERT = "expert"
+PLANNER_NAMES = BASELINES + (EXPERT,)
+
+
+@dataclass
+class Planner:
+    spec: str                     # what --checkpoint said
+    kind: str                     # "model" | "baseline" | "expert"
+    data_dir: Path                # the world (the ego-MLP trains on its train split)
+    model: object = None          # the torch model of a run
+    record: dict = field(default_factory=dict)  # what was scored: file, sha256, step (written to AUDIT.json)
+    seed: int = 0                 # the ego-MLP's seed
+
+    @property
+    def has_sites(self) -> bool:
+        return self.kind == "model"
+
+    def predict(self, store, limit: int = 0, perturb: dict | None = None, progress: bool = False) -> dict:
+        from causalvad.eval.evaluate import baseline_predictions, model_predictions
+
+        if self.kind == "model":
+            return model_predictions(self.model, store, limit=limit, perturb=perturb, progress=progress)
+        if self.kind == "baseline":
+            return baseline_predictions(self.spec, self.data_dir, store, limit=limit, perturb=perturb, seed=self.seed)
+        n = min(len(store), limit) if limit > 0 else len(store)
+        samples = [store[i] for i in range(n)]
+        # the expert does not read its inputs: a perturbed input leaves its plan as it is
+        return {"token": np.array([s.token for s in samples], dtype=np.str_),
+                "plan": np.stack([s.ego_future for s in samples]).astype(np.float64) if n else np.zeros((0, 6, 2))}
+
+
+def resolve_run_checkpoint(spec) -> Path:
+    """A run folder -> its last.pt; a .pt file -> itself (refusing best.pt)."""
+    path = Path(spec)
+    if not path.exists():
+        raise FileNotFoundError(f"--checkpoint {spec}: no such run folder or file; expected a run folder (its last.pt is "
+                                f"scored), a .pt file, or one of {', '.join(PLANNER_NAMES)}")
+    if path.is_dir():
+        path = path / "last.pt"
+        if not path.exists():
+            raise FileNotFoundError(f"--checkpoint {spec}: the run folder holds no last.pt (was it trained?); the audit "
+                                    f"scores the final checkpoint, never best.pt")
+    elif path.name == "best.pt":
+        raise ValueError(f"--checkpoint {spec}: best.pt was selected on val, a split the audit scores; give the run "
+                         f"folder or its last.pt")
+    return path
+
+
+def load_planner(spec: str, data_dir, device: str = "cpu", seed: int = 0) -> Planner:
+    """The planner ``spec`` names (see the module doc)."""
+    from causalvad.engine.inference import load_trained
+    from causalvad.hashing import sha256_of_file
+
+    spec = str(spec)
+    if spec in BASELINES:
+        return Planner(spec, "baseline", Path(data_dir), record={"baseline": spec, "seed": seed}, seed=seed)
+    if spec == EXPERT:
+        return Planner(spec, "expert", Path(data_dir), record={"expert": "the samples' own ego_future"})
+    path = resolve_run_checkpoint(spec)
+    model, cfg, state = load_trained(path, device=device)
+    record = {"checkpoint_file": str(path), "sha256": sha256_of_file(path), "step": int(state["step"]),
+              "epoch": int(state["epoch"]), "scis": cfg.scis.mode, "preset": cfg.preset}
+    return Planner(spec, "model", Path(data_dir), model=model, record=record)
