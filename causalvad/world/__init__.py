@@ -5,5 +5,6 @@ elements) -> ``scenario`` (the structural causal model: latents per split, agent
 ``agents`` (IDM simulation) -> ``expert`` (the ego: kinematic bicycle, causal speed policy) ->
 ``collision`` / ``simulate`` (collision-free guarantee) -> ``frames`` (DrivingSamples and their
 context keys) with ``raster`` and ``cameras`` (sensors) -> ``generate`` (sharded, resumable
-store) and ``stats`` (the confounder statistics).
+store) and ``stats`` (the confounder statistics); ``interventions`` and ``pairs`` (paired do()
+scenes for the causal audit).
 """

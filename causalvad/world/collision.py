@@ -40,3 +40,24 @@ def colliding_agents(ego_xy: np.ndarray, ego_yaw: np.ndarray, agent_xy: np.ndarr
     touching = shapely.intersects(ego_poly, agent_poly)
     hit[np.unique(agent_idx[touching])] = True
     return hit
+
+
+def agents_overlap(xy_a: np.ndarray, yaw_a: np.ndarray, size_a: np.ndarray, xy_b: np.ndarray, yaw_b: np.ndarray,
+                   size_b: np.ndarray, margin: float = 0.0) -> np.ndarray:
+    """(A,) bool: agent a of the first set overlaps some agent of the second (boxes grown by
+    ``margin`` m each) at one of the T steps both sets share.
+
+    xy_* (N,T,2) m, yaw_* (N,T) rad, size_* (N,3) w, l, h.
+    """
+    hit = np.zeros(len(xy_a), dtype=bool)
+    if len(xy_a) == 0 or len(xy_b) == 0:
+        return hit
+    reach = (np.hypot(size_a[:, 0], size_a[:, 1])[:, None] + np.hypot(size_b[:, 0], size_b[:, 1])[None]) / 2 + 2 * margin
+    dist = np.linalg.norm(xy_a[:, None] - xy_b[None], axis=-1)  # (A,B,T)
+    ia, ib, it = np.nonzero(dist < reach[:, :, None])
+    if len(ia) == 0:
+        return hit
+    poly_a = shapely.polygons(box_corners(xy_a[ia, it], yaw_a[ia, it], size_a[ia, 0] + 2 * margin, size_a[ia, 1] + 2 * margin))
+    poly_b = shapely.polygons(box_corners(xy_b[ib, it], yaw_b[ib, it], size_b[ib, 0] + 2 * margin, size_b[ib, 1] + 2 * margin))
+    hit[np.unique(ia[shapely.intersects(poly_a, poly_b)])] = True
+    return hit

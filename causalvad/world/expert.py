@@ -74,8 +74,16 @@ def _corridor_view(route: Path, tracks: Tracks):
 
 
 def simulate_expert(route: Path, tracks: Tracks, steps: int, dt: float, cruise: float, v0: float,
-                    s0: float = 0.0, cones_xy: np.ndarray | None = None) -> EgoTrack:
-    """Drive the route from arclength ``s0`` at speed ``v0`` for ``steps`` steps of ``dt`` s."""
+                    s0: float = 0.0, cones_xy: np.ndarray | None = None, replay: EgoTrack | None = None,
+                    replay_steps: int = 0) -> EgoTrack:
+    """Drive the route from arclength ``s0`` at speed ``v0`` for ``steps`` steps of ``dt`` s.
+
+    With ``replay`` (an EgoTrack of at least ``replay_steps + 1`` steps), the first
+    ``replay_steps`` steps are copied from it, state and controls (so speed, acceleration and
+    yaw rate at those steps are exactly the replayed ones), and the state it reaches at step
+    ``replay_steps``; the expert decides from that step on. Paired interventions use it to give
+    both arms one past (``causalvad.world.pairs``).
+    """
     near_s, v_along, inside = _corridor_view(route, tracks) if len(tracks.labels) else (None, None, None)
     horizon = int(round(HORIZON_S / dt))
     if cones_xy is not None and len(cones_xy):
@@ -91,8 +99,17 @@ def simulate_expert(route: Path, tracks: Tracks, steps: int, dt: float, cruise: 
     yaw_rate = np.zeros(steps)
     p, h = route.pose(s0)
     xy[0], yaw[0], speed[0] = p, h, v0
+    start = 0
+    if replay is not None and replay_steps > 0:
+        if not 0 < replay_steps < min(steps, len(replay.speed)):
+            raise ValueError(f"simulate_expert: replay_steps={replay_steps} must be in 1..{min(steps, len(replay.speed)) - 1} "
+                             f"(scene of {steps} steps, replay of {len(replay.speed)})")
+        n = replay_steps
+        xy[:n + 1], yaw[:n + 1], speed[:n + 1] = replay.xy[:n + 1], replay.yaw[:n + 1], replay.speed[:n + 1]
+        accel[:n], yaw_rate[:n] = replay.accel[:n], replay.yaw_rate[:n]
+        start = n
     sqrt_ab = np.sqrt(A_MAX * IDM_B)
-    for k in range(steps):
+    for k in range(start, steps):
         v = speed[k]
         s_e = float(route.project(xy[k])[0])
         # Free speed: cruise, bends ahead, cones ahead.

@@ -129,8 +129,14 @@ def _can_bus(xy, yaw, speed, accel, yaw_rate, prev_xy, prev_yaw) -> np.ndarray:
 
 
 def build_frames(sim: SimulatedScene, cfg: WorldConfig, split: str, scene_index: int, scene_name: str,
-                 num_frames: int, sensors, seed_seq: np.random.SeedSequence) -> list[DrivingSample]:
-    """The first ``num_frames`` key frames of ``sim`` as validated DrivingSamples."""
+                 num_frames: int, sensors, seed_seq: np.random.SeedSequence, first_frame: int = 0,
+                 common_noise: bool = False) -> list[DrivingSample]:
+    """The first ``num_frames`` key frames of ``sim`` as validated DrivingSamples.
+
+    ``first_frame`` > 0 skips the frames before it (their sensors are not rendered; the CAN bus
+    still measures from the previous key frame). ``common_noise``: sensor noise drawn the same
+    whatever the content (see ``render_raster``), for paired scenes.
+    """
     scene, ego, tracks = sim.scene, sim.ego, sim.tracks
     per_step = int(round(0.5 / scene.dt))  # sim steps per key-frame step
     history_steps = int(round(2.0 / scene.dt))
@@ -144,8 +150,11 @@ def build_frames(sim: SimulatedScene, cfg: WorldConfig, split: str, scene_index:
     knobs = cfg.knobs()
     samples = []
     prev = None
+    if first_frame > 0:
+        i_prev = history_steps + (first_frame - 1) * per_step
+        prev = (ego.xy[i_prev], ego.yaw[i_prev])
     frame_rngs = [np.random.default_rng(s) for s in seed_seq.spawn(num_frames)]
-    for k in range(num_frames):
+    for k in range(first_frame, num_frames):
         i = history_steps + k * per_step
         fr = EgoFrame(ego.xy[i], ego.yaw[i])
         hist_idx = i - per_step * np.arange(HISTORY_STEPS, 0, -1)
@@ -228,7 +237,8 @@ def build_frames(sim: SimulatedScene, cfg: WorldConfig, split: str, scene_index:
 
             prev_xy = fr.points(tracks.xy[idx, i - per_step]) if len(idx) else np.zeros((0, 2))
             prev_yaw = fr.angles(tracks.yaw[idx, i - per_step]) if len(idx) else np.zeros(0)
-            sample.raster = render_raster(boxes, prev_xy, prev_yaw, tracks.reflectivity[idx], pieces, latents.weather, cfg, rng)
+            sample.raster = render_raster(boxes, prev_xy, prev_yaw, tracks.reflectivity[idx], pieces, latents.weather, cfg, rng,
+                                          common_noise=common_noise)
         if "camera" in sensors:
             from causalvad.world.cameras import render_cameras
 

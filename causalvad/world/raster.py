@@ -63,9 +63,15 @@ def footprint_mask(box: np.ndarray, ys: np.ndarray, xs: np.ndarray) -> tuple[np.
 
 
 def render_raster(boxes: np.ndarray, prev_xy: np.ndarray, prev_yaw: np.ndarray, reflectivity: np.ndarray,
-                  map_pieces: list, weather: float, cfg: WorldConfig, rng: np.random.Generator) -> np.ndarray:
+                  map_pieces: list, weather: float, cfg: WorldConfig, rng: np.random.Generator,
+                  common_noise: bool = False) -> np.ndarray:
     """boxes (N,7) ego frame at t; prev_xy (N,2) / prev_yaw (N,) the same objects 0.5 s earlier;
-    map_pieces [(label, paint, (P,2) ego-frame points)] -> raster (3,H,W) float32."""
+    map_pieces [(label, paint, (P,2) ego-frame points)] -> raster (3,H,W) float32.
+
+    ``common_noise``: draw every noise field over the whole grid, so that ``rng`` is consumed the
+    same way whatever the content; two scenes that differ in one object (or in the weather
+    level) then get the same noise everywhere else. Off by default (the world's own draws).
+    """
     H, W = cfg.raster_height, cfg.raster_width
     ys = Y_MIN + (np.arange(H) + 0.5) * (Y_MAX - Y_MIN) / H
     xs = X_MIN + (np.arange(W) + 0.5) * (X_MAX - X_MIN) / W
@@ -107,6 +113,8 @@ def render_raster(boxes: np.ndarray, prev_xy: np.ndarray, prev_yaw: np.ndarray, 
     sigma = cfg.raster_noise * (1 + 2 * weather)
     returns = (occ > 0) | (height > 0) | (inten > 0)
     n_ret = int(returns.sum())
+    if common_noise:
+        return _common_noise(occ, height, inten, returns, sigma, weather, cfg, rng)
     if sigma > 0 and n_ret:
         height[returns] = np.maximum(0.0, height[returns] + rng.normal(0, sigma, n_ret).astype(np.float32))
         inten[returns] = np.clip(inten[returns] + rng.normal(0, sigma, n_ret).astype(np.float32), 0, 1)
@@ -116,4 +124,21 @@ def render_raster(boxes: np.ndarray, prev_xy: np.ndarray, prev_yaw: np.ndarray, 
     dropout = rng.random((H, W)) < cfg.raster_dropout + 0.25 * weather
     raster = np.stack([occ, height, inten])
     raster[:, dropout] = 0.0
+    return (np.round(raster * 64) / 64).astype(np.float32)
+
+
+def _common_noise(occ, height, inten, returns, sigma, weather, cfg: WorldConfig, rng: np.random.Generator) -> np.ndarray:
+    """The sensor effects of ``render_raster`` with content-independent draws (same per-cell
+    statistics: noise on returns, clutter, dropout)."""
+    shape = occ.shape
+    z_height = rng.standard_normal(shape).astype(np.float32)
+    z_inten = rng.standard_normal(shape).astype(np.float32)
+    u_clutter, clutter_height, u_dropout = rng.random(shape), rng.uniform(0.05, 0.4, shape).astype(np.float32), rng.random(shape)
+    height[returns] = np.maximum(0.0, height[returns] + np.float32(sigma) * z_height[returns])
+    inten[returns] = np.clip(inten[returns] + np.float32(sigma) * z_inten[returns], 0, 1)
+    clutter = u_clutter < 0.01 * weather
+    occ[clutter] = np.maximum(occ[clutter], 1.0)
+    height[clutter] = np.maximum(height[clutter], clutter_height[clutter])
+    raster = np.stack([occ, height, inten])
+    raster[:, u_dropout < cfg.raster_dropout + 0.25 * weather] = 0.0
     return (np.round(raster * 64) / 64).astype(np.float32)

@@ -37,12 +37,16 @@ def _cones(specs) -> np.ndarray:
     return np.stack([sp.xy if sp.path is None else sp.path.pose(sp.s0, sp.d0)[0] for sp in cones])
 
 
-def run_scene(scene: Scene, margin: float, max_repairs: int = 4) -> SimulatedScene:
+def run_scene(scene: Scene, margin: float, max_repairs: int = 4, replay: EgoTrack | None = None,
+              replay_steps: int = 0) -> SimulatedScene:
+    """Simulate ``scene``; ``replay``/``replay_steps`` give the ego a fixed past (see
+    ``simulate_expert``): the expert drives only from step ``replay_steps`` on."""
     specs = list(scene.specs)
     route = scene.route
     for _ in range(max_repairs):
         tracks = simulate_agents(specs, scene.steps, scene.dt)
-        ego = simulate_expert(route, tracks, scene.steps, scene.dt, scene.cruise, scene.v0, scene.s0, _cones(specs))
+        ego = simulate_expert(route, tracks, scene.steps, scene.dt, scene.cruise, scene.v0, scene.s0, _cones(specs),
+                              replay=replay, replay_steps=replay_steps)
         hit = colliding_agents(ego.xy, ego.yaw, tracks.xy, tracks.yaw, tracks.size, margin)
         if not hit.any():
             break
