@@ -2,6 +2,7 @@
 
     causalvad generate --out worlds/nano --preset nano
     causalvad world-stats worlds/nano
+    causalvad world-stats worlds/nano --compare worlds/oracle   (generated with decorrelated=true)
     causalvad train --data worlds/nano --out runs/vad --preset nano
     causalvad build-dictionary --checkpoint runs/vad --data worlds/nano --out runs/dict.safetensors
     causalvad train --data worlds/nano --out runs/causalvad --preset nano --scis both --dictionary runs/dict.safetensors
@@ -40,6 +41,8 @@ def _parser() -> argparse.ArgumentParser:
     p = sub.add_parser("world-stats", help="print the confounding statistics of each split of a store")
     p.add_argument("data", help="store folder")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    p.add_argument("--compare", metavar="DATA_B", default=None,
+                   help="a second store: print both side by side (columns A train, B train, A val, B val, ...)")
 
     p = sub.add_parser("show", help="plot one sample: BEV (map, boxes, futures, ego plan) beside its cameras")
     p.add_argument("data", help="store folder")
@@ -52,10 +55,12 @@ def _parser() -> argparse.ArgumentParser:
                                    "for DDP (gloo on CPU, nccl on GPU). Writes RUN/config.yaml, log.jsonl, tensorboard/, last.pt, best.pt.")
     p.add_argument("--data", required=True, help="store folder with train (and val) splits")
     p.add_argument("--out", required=True, help="run folder")
-    p.add_argument("--preset", default="nano", help="smoke | nano | tiny (model size and schedule)")
+    p.add_argument("--preset", default=None, help="smoke | nano | tiny (model size and schedule; default nano)")
     p.add_argument("--epochs", type=int, default=None)
     p.add_argument("--max-steps", type=int, default=None, help="stop after N optimiser steps (overrides --epochs)")
-    p.add_argument("--resume", action="store_true", help="continue RUN from its last.pt with its saved config.yaml")
+    p.add_argument("--resume", action="store_true",
+                   help="continue RUN from its last.pt: alone, with its saved config.yaml; with options, they must match it "
+                        "(re-running the command that started an interrupted run also resumes it)")
     p.add_argument("--scis", choices=("none", "pdm", "idm", "both"), default=None, help="intervention modules (default: none, the VAD baseline)")
     p.add_argument("--dictionary", default=None, help="confounder dictionary (required with --scis other than none)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -91,6 +96,14 @@ def _parser() -> argparse.ArgumentParser:
 
     add_eval_commands(sub)
 
+    from causalvad.audit.commands import add_audit_commands
+
+    add_audit_commands(sub)
+
+    from causalvad.world.pairs_command import add_interventions_command
+
+    add_interventions_command(sub)
+
     p = sub.add_parser("export-nuscenes", help="write a store split as a nuScenes dataset the official devkit opens")
     p.add_argument("--data", required=True)
     p.add_argument("--split", default="val")
@@ -112,6 +125,10 @@ def _cmd_generate(args) -> int:
     from causalvad.world.config import world_preset
     from causalvad.world.generate import generate_world
 
+    if args.seed is not None and args.seed < 0:
+        raise ValueError(f"--seed is {args.seed}; expected 0 or a positive integer")
+    if args.workers is not None and args.workers < 1:
+        raise ValueError(f"--workers is {args.workers}; expected a positive integer")
     cfg = apply_overrides(world_preset(args.preset), args.overrides)
     if args.seed is not None:
         cfg = apply_overrides(cfg, [f"seed={args.seed}"])
@@ -121,8 +138,12 @@ def _cmd_generate(args) -> int:
 
 
 def _cmd_world_stats(args) -> int:
-    from causalvad.world.stats import format_world_stats, world_stats
+    from causalvad.world.stats import compare_world_stats, format_world_stats, format_world_stats_compare, world_stats
 
+    if args.compare is not None:
+        compared = compare_world_stats(args.data, args.compare)
+        print(json.dumps(compared, indent=1) if args.json else format_world_stats_compare(compared))
+        return 0
     stats = world_stats(args.data)
     print(json.dumps(stats, indent=1) if args.json else format_world_stats(stats))
     return 0
@@ -133,6 +154,9 @@ def _cmd_show(args) -> int:
     from causalvad.viz.sample_plot import plot_sample
 
     store = open_store(args.data, args.split)
+    if not -len(store) <= args.index < len(store):
+        raise ValueError(f"--index {args.index} is out of range: split {args.split!r} of {args.data} has {len(store)} "
+                         f"samples (indices 0..{len(store) - 1})")
     plot_sample(store[args.index], args.out)
     print(f"wrote {args.out}")
     return 0
@@ -142,14 +166,17 @@ def _cmd_train(args) -> int:
     from causalvad.config import apply_overrides, load_run_config, run_preset
     from causalvad.engine.train import train
 
-    if args.resume:
-        if args.overrides or args.epochs is not None or args.max_steps is not None or args.scis is not None:
-            raise SystemExit("error: --resume continues the run with its saved config.yaml; drop the other options")
+    for flag, value in (("--epochs", args.epochs), ("--max-steps", args.max_steps)):
+        if value is not None and value < 1:
+            raise ValueError(f"{flag} is {value}; expected a positive integer")
+    options = args.overrides or args.epochs is not None or args.max_steps is not None or args.scis is not None or args.preset is not None
+    if args.resume and not options:
+        # `--data D --out R --resume`: the run's saved config.yaml as it is
         cfg = load_run_config(Path(args.out) / "config.yaml")
-        dictionary = _recorded_dictionary(args.out) if cfg.scis.mode != "none" else None
-        dictionary = args.dictionary or dictionary
     else:
-        cfg = run_preset(args.preset, args.overrides)
+        # the options as given; with --resume (or on an interrupted run folder) train() checks
+        # that they match the saved config, so re-running the original command resumes
+        cfg = run_preset(args.preset or "nano", args.overrides)
         extra = []
         if args.epochs is not None:
             extra += [f"train.epochs={args.epochs}", "train.max_steps=0"]
@@ -158,7 +185,9 @@ def _cmd_train(args) -> int:
         if args.scis is not None:
             extra.append(f"scis.mode={args.scis}")
         cfg = apply_overrides(cfg, extra)
-        dictionary = args.dictionary
+    dictionary = args.dictionary
+    if dictionary is None and cfg.scis.mode != "none" and (Path(args.out) / "last.pt").exists():
+        dictionary = _recorded_dictionary(args.out)
     summary = train(cfg, args.data, args.out, resume=args.resume, dictionary_path=dictionary, progress=not args.quiet)
     print(json.dumps(summary, indent=1))
     return 0

@@ -4,15 +4,17 @@ Each stage owns its dataclass (``world.config.WorldConfig``, ``model.config.Mode
 ``engine.config.TrainConfig``, ``scis.config.SCISConfig``); ``RunConfig`` bundles those a
 training run needs, and is what is saved as ``config.yaml`` beside every run.
 
-Overrides are ``dotted.key=value`` strings; the value is parsed as YAML (``3``, ``0.5``,
-``true``, ``[5, 2, 3]``, ``kmeans``) and must fit the field's current type. An unknown key is
-an error that lists the valid ones.
+Overrides are ``dotted.key=value`` strings; the value is parsed as YAML 1.2 (``3``, ``0.5``,
+``1e-4``, ``true``, ``[5, 2, 3]``, ``kmeans``; numbers read as Python reads them, so ``1e-4`` is a
+float and ``010`` is ten) and must fit the field's current type. An unknown key is an error that
+lists the valid ones. Config files are read with the same YAML 1.2 rules.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import os
+import re
 import typing
 from pathlib import Path
 from typing import Any, TypeVar
@@ -26,6 +28,53 @@ T = TypeVar("T")
 
 class ConfigError(ValueError):
     pass
+
+
+class _Yaml12Loader(yaml.SafeLoader):
+    """PyYAML's safe loader with the YAML 1.2 core schema for plain scalars: ``1e-4`` is a
+    float, ``010`` is 10, ``0o10`` is 8, only true/false are booleans (``yes``, ``on`` stay strings)."""
+
+
+_CORE_TAGS = {f"tag:yaml.org,2002:{t}" for t in ("bool", "int", "float", "null")}
+_Yaml12Loader.yaml_implicit_resolvers = {
+    first: [(tag, rx) for tag, rx in resolvers if tag not in _CORE_TAGS]
+    for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()
+}
+for _tag, _pattern, _first in (
+    ("null", r"^(?:~|null|Null|NULL|)$", ["~", "n", "N", ""]),
+    ("bool", r"^(?:true|True|TRUE|false|False|FALSE)$", list("tTfF")),
+    ("int", r"^(?:[-+]?[0-9]+|0o[0-7]+|0x[0-9a-fA-F]+)$", list("-+0123456789")),
+    ("float", r"^(?:[-+]?(?:\.[0-9]+|[0-9]+(?:\.[0-9]*)?)(?:[eE][-+]?[0-9]+)?|[-+]?\.(?:inf|Inf|INF)|\.(?:nan|NaN|NAN))$",
+     list("-+.0123456789")),
+):
+    _Yaml12Loader.add_implicit_resolver(f"tag:yaml.org,2002:{_tag}", re.compile(_pattern), _first)
+
+
+def _construct_int(loader, node):
+    text = loader.construct_scalar(node)
+    if text.startswith("0o"):
+        return int(text[2:], 8)
+    if text.startswith("0x"):
+        return int(text[2:], 16)
+    return int(text, 10)
+
+
+def _construct_float(loader, node):
+    text = loader.construct_scalar(node).lower()
+    if text.endswith(".inf"):
+        return float("-inf") if text.startswith("-") else float("inf")
+    if text == ".nan":
+        return float("nan")
+    return float(text)
+
+
+_Yaml12Loader.add_constructor("tag:yaml.org,2002:int", _construct_int)
+_Yaml12Loader.add_constructor("tag:yaml.org,2002:float", _construct_float)
+
+
+def load_yaml(text: str):
+    """Parse YAML text with the 1.2 core schema (see ``_Yaml12Loader``)."""
+    return yaml.load(text, Loader=_Yaml12Loader)  # noqa: S506 - a SafeLoader subclass: no code runs
 
 
 def to_dict(cfg) -> dict:
@@ -56,28 +105,54 @@ def _coerce(value: Any, current: Any, key: str):
             return value
         raise ConfigError(f"config key {key!r} expects true or false, got {value!r}")
     if isinstance(current, int) and not isinstance(current, bool):
+        value = _python_number(value)
         if isinstance(value, int) and not isinstance(value, bool):
             return value
         if isinstance(value, float) and value.is_integer():
             return int(value)
         raise ConfigError(f"config key {key!r} expects an integer, got {value!r}")
     if isinstance(current, float):
+        value = _python_number(value)
         if isinstance(value, (int, float)) and not isinstance(value, bool):
             return float(value)
         raise ConfigError(f"config key {key!r} expects a number, got {value!r}")
     if isinstance(current, str):
+        if isinstance(value, (dict, list)):
+            raise ConfigError(f"config key {key!r} expects text, got {value!r}")
         return str(value)
     if isinstance(current, (tuple, list)):
         if isinstance(value, str):
             value = [v.strip() for v in value.split(",") if v.strip()]
             if current and not isinstance(current[0], str):
-                value = [yaml.safe_load(v) for v in value]
+                value = [_parse_value(v) for v in value]
         if not isinstance(value, (list, tuple)):
             raise ConfigError(f"config key {key!r} expects a list, got {value!r}")
         if current:
             value = [_coerce(v, current[0], key) for v in value]
         return type(current)(value)
     return value
+
+
+def _python_number(value):
+    """A string Python reads as a number (``1e-4``, ``1_000``, ``inf``) becomes that number."""
+    if isinstance(value, str):
+        text = value.strip()
+        for parse in (int, float):
+            try:
+                return parse(text)
+            except ValueError:
+                pass
+    return value
+
+
+def _parse_value(raw: str):
+    """An override's value: YAML 1.2; text that is not valid YAML stays a string."""
+    if raw.strip() == "":
+        return ""
+    try:
+        return load_yaml(raw)
+    except yaml.YAMLError:
+        return raw
 
 
 def from_dict(cls: type[T], data: dict, base: T | None = None, where: str = "") -> T:
@@ -100,10 +175,9 @@ def apply_overrides(cfg: T, overrides: typing.Iterable[str]) -> T:
             raise ConfigError(f"override {item!r} is not of the form key=value")
         key, raw = item.split("=", 1)
         key = key.strip()
-        try:
-            value = yaml.safe_load(raw) if raw.strip() != "" else ""
-        except yaml.YAMLError:
-            value = raw
+        if not key or any(part == "" for part in key.split(".")):
+            raise ConfigError(f"override {item!r} has an empty key; expected dotted.key=value, e.g. train.lr=1e-4")
+        value = _parse_value(raw)
         nested: dict = {}
         node = nested
         parts = key.split(".")
@@ -131,7 +205,7 @@ def save_yaml(cfg, path: str | os.PathLike) -> None:
 
 def _read_yaml(path: Path) -> dict:
     try:
-        data = yaml.safe_load(path.read_text())
+        data = load_yaml(path.read_text())
     except FileNotFoundError:
         raise ConfigError(f"config file {path} does not exist") from None
     except yaml.YAMLError as e:

@@ -99,3 +99,37 @@ def test_sha256_of_file(tmp_path):
     path = tmp_path / "ckpt.pt"
     path.write_bytes(b"abc" * 1000)
     assert sha256_of_file(path, chunk_bytes=7) == hashlib.sha256(b"abc" * 1000).hexdigest()
+
+
+def test_every_flipped_data_byte_is_caught_by_the_content_hash(tmp_path):
+    path = _dictionary(k=(2, 1, 1), D=4).save(tmp_path / "d.safetensors")
+    data = path.read_bytes()
+    header = 8 + int.from_bytes(data[:8], "little")
+    for offset in range(header, len(data)):  # every byte of the tensor data, one at a time
+        bad = bytearray(data)
+        bad[offset] ^= 0x01  # the smallest change: one low bit
+        path.write_bytes(bytes(bad))
+        with pytest.raises(DictionaryError, match="d.safetensors.*'tensor_sha256'"):
+            ConfounderDictionary.load(path)
+
+
+def test_nan_or_inf_prototypes_are_refused():
+    d = _dictionary()
+    for value in (float("nan"), float("inf")):
+        Z_a = d.Z_a.clone()
+        Z_a[1, 2] = value
+        with pytest.raises(DictionaryError, match="tensor Z_a holds NaN or inf"):
+            ConfounderDictionary(Z_o=d.Z_o, Z_m=d.Z_m, Z_a=Z_a, algorithm="kmeans++", seed=0, checkpoint_hash="x")
+
+
+def test_a_file_without_a_content_hash_loads_with_a_warning(tmp_path):
+    from safetensors.torch import save
+
+    d = _dictionary()
+    meta = d.metadata()
+    del meta["tensor_sha256"]
+    path = tmp_path / "old.safetensors"
+    path.write_bytes(save({"Z_o": d.Z_o, "Z_m": d.Z_m, "Z_a": d.Z_a}, metadata=meta))
+    with pytest.warns(UserWarning, match="old.safetensors has no metadata field 'tensor_sha256'"):
+        loaded = ConfounderDictionary.load(path)
+    assert torch.equal(loaded.Z_o, d.Z_o)

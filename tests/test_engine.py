@@ -72,10 +72,12 @@ def test_train_writes_run_and_resume_is_bit_for_bit(store_dir, tmp_path):
     assert steps == sorted(steps)
 
 
-def test_existing_run_needs_resume(store_dir, tmp_path):
+def test_a_finished_run_is_not_overwritten(store_dir, tmp_path):
     train(_cfg(2), store_dir, tmp_path / "run", progress=False)
-    with pytest.raises(FileExistsError, match="--resume"):
+    before = (tmp_path / "run" / "last.pt").read_bytes()
+    with pytest.raises(FileExistsError, match="finished run .*choose another --out"):
         train(_cfg(2), store_dir, tmp_path / "run", progress=False)
+    assert (tmp_path / "run" / "last.pt").read_bytes() == before
 
 
 def test_corrupt_and_mismatched_checkpoints_are_named(store_dir, tmp_path):
@@ -126,7 +128,7 @@ def test_predict_returns_documented_arrays(store_dir, tmp_path):
 def test_torchrun_two_processes_keep_replicas_identical(store_dir, tmp_path):
     run = tmp_path / "ddp"
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29517",
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
            "-m", "causalvad", "train", "--data", str(store_dir), "--out", str(run), "--preset", "smoke", "--quiet",
            "train.max_steps=3", "train.batch_size=2", "train.threads=1"]
     done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=240)

@@ -31,7 +31,10 @@ import numpy as np
 import pytest
 from scipy.optimize import linear_sum_assignment
 
-world_generate = pytest.importorskip("causalvad.world.generate")
+# the devkit is an optional extra: without it these tests skip, visibly; our own modules import plainly
+pytest.importorskip("nuscenes", reason="needs the nuscenes extra: pip install 'causalvad[nuscenes]'")
+
+from causalvad.world import generate as world_generate  # noqa: E402
 
 from causalvad.data.nuscenes_convert import convert_nuscenes  # noqa: E402
 from causalvad.data.nuscenes_export import export_nuscenes  # noqa: E402

@@ -3,7 +3,10 @@
 import pytest
 import torch
 
-world_generate = pytest.importorskip("causalvad.world.generate")
+# the devkit is an optional extra: without it these tests skip, visibly; our own modules import plainly
+pytest.importorskip("nuscenes", reason="needs the nuscenes extra: pip install 'causalvad[nuscenes]'")
+
+from causalvad.world import generate as world_generate  # noqa: E402
 
 from causalvad.config import run_preset  # noqa: E402
 from causalvad.data.batch import collate  # noqa: E402

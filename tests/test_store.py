@@ -1,9 +1,11 @@
+import dataclasses
 
 import numpy as np
 import pytest
 from sample_factory import make_sample
 
 from causalvad.data.batch import collate
+from causalvad.data.sample import DrivingSample
 from causalvad.data.store import StoreError, StoreWriter, list_splits, open_store
 
 
@@ -17,12 +19,14 @@ def _write(root, shards=3, per_shard=4, images=False):
 
 
 def _same(a, b):
-    assert a.token == b.token and a.scene == b.scene and a.command == b.command and a.context == b.context
-    for name in ("ego_pose", "ego_future", "boxes", "labels", "agent_future", "map_polylines", "raster", "images", "cam2ego"):
-        x, y = getattr(a, name), getattr(b, name)
-        assert (x is None) == (y is None)
-        if x is not None:
-            assert x.dtype == y.dtype and np.array_equal(x, y), name
+    """Every field of the sample contract, whatever fields it gains later."""
+    for f in dataclasses.fields(DrivingSample):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        assert (x is None) == (y is None), f.name
+        if isinstance(x, np.ndarray):
+            assert x.dtype == y.dtype and x.shape == y.shape and np.array_equal(x, y), f.name
+        elif x is not None:
+            assert type(x) is type(y) and x == y, f.name
 
 
 def test_round_trip_keeps_every_field_and_order(tmp_path):

@@ -17,6 +17,7 @@ Loading never executes code: ``np.load(allow_pickle=False)``.
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import os
@@ -144,6 +145,7 @@ class StoreWriter:
             raise StoreError(f"store folder {self.split_dir} is not writable")
         self.meta = json.loads(json.dumps(meta, sort_keys=True))
         self.num_shards = num_shards
+        remove_stale_temps(self.split_dir)
         manifest_path = self.split_dir / "manifest.json"
         if manifest_path.exists():
             old = _read_manifest(self.split_dir)
@@ -172,7 +174,10 @@ class StoreWriter:
         for s in samples:
             s.validate(where=f"split {self.split!r} shard {index} sample")
         path = self.split_dir / _shard_name(index)
-        _write_npz(path, _pack(samples))
+        try:
+            _write_npz(path, _pack(samples))
+        except OSError as e:  # disk full, folder gone: name the file (the temp file is already removed)
+            raise StoreError(f"cannot write shard {path}: {e.strerror or e}") from None
         scenes = list(dict.fromkeys(s.scene for s in samples))
         self.shards[index] = {
             "file": path.name, "num_samples": len(samples), "num_scenes": len(scenes),
@@ -235,6 +240,10 @@ class Store(Sequence):
                 raise StoreError(f"shard {path} is altered: its sha256 does not match {split_dir}/manifest.json")
             self._files.append(path)
             counts.append(entry["num_samples"])
+        if self.manifest.get("num_samples") != sum(counts):
+            raise StoreError(f"{split_dir}/manifest.json: field 'num_samples' is {self.manifest.get('num_samples')!r} but its "
+                             f"shards list {sum(counts)} samples; the manifest was edited or damaged: regenerate the split")
+        self._counts = counts
         self._starts = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
         self._cache: OrderedDict[int, list[DrivingSample]] = OrderedDict()
         self.cache_shards = max(1, cache_shards)
@@ -253,8 +262,12 @@ class Store(Sequence):
         try:
             with np.load(path, allow_pickle=False) as npz:
                 samples = _unpack({k: npz[k] for k in npz.files})
-        except (zipfile.BadZipFile, ValueError, KeyError, OSError) as e:
+        except (zipfile.BadZipFile, ValueError, KeyError, OSError, IndexError, TypeError, EOFError) as e:
             raise StoreError(f"shard {path} cannot be read: {e}") from None
+        if len(samples) != self._counts[shard]:
+            raise StoreError(f"shard {path} holds {len(samples)} samples but {path.parent}/manifest.json says "
+                             f"{self._counts[shard]} (field 'shards.{shard}.num_samples'); the manifest was edited or damaged: "
+                             "regenerate the split")
         self._cache[shard] = samples
         while len(self._cache) > self.cache_shards:
             self._cache.popitem(last=False)
@@ -293,8 +306,28 @@ def open_store(root, split: str, verify: bool = True) -> Store:
     return store
 
 
+def remove_stale_temps(folder) -> list[Path]:
+    """Delete the hidden ``.NAME.XXXX.tmp`` files an interrupted atomic write left in ``folder``."""
+    removed = []
+    for path in Path(folder).glob(".*.tmp"):
+        if path.is_file():
+            with contextlib.suppress(FileNotFoundError):
+                path.unlink()
+                removed.append(path)
+    return removed
+
+
 def list_splits(root) -> list[str]:
+    """The splits of the store at ``root``. A file given as ``root``, or a split folder whose
+    manifest.json is gone (shards without it), is an error, not a split silently dropped."""
     root = Path(root)
+    if root.exists() and not root.is_dir():
+        raise StoreError(f"store path {root} is a file, not a store folder (a folder with one sub-folder per split, "
+                         "as `causalvad generate --out FOLDER` writes)")
     if not root.is_dir():
         return []
+    for p in sorted(root.iterdir()):
+        if p.is_dir() and not (p / "manifest.json").exists() and any(p.glob("shard-*.npz")):
+            raise StoreError(f"{p / 'manifest.json'} does not exist but {p} holds shards: the manifest was deleted; "
+                             "rerun the generate command that wrote the store (it rewrites the split) or remove the folder")
     return sorted(p.name for p in root.iterdir() if (p / "manifest.json").exists())

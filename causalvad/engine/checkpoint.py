@@ -25,8 +25,11 @@ class CheckpointError(ValueError):
 
 
 def save_checkpoint(path, state: dict) -> None:
-    with atomic_path(path) as tmp:
-        torch.save({"format": FORMAT, **state}, tmp)
+    try:
+        with atomic_path(path) as tmp:
+            torch.save({"format": FORMAT, **state}, tmp)
+    except OSError as e:  # disk full, folder gone: name the file (the temp file is already removed)
+        raise CheckpointError(f"cannot write checkpoint {path}: {e.strerror or e}") from None
 
 
 def resolve_checkpoint(path) -> Path:
@@ -48,6 +51,9 @@ def load_checkpoint(path) -> dict:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except (RuntimeError, EOFError, zipfile.BadZipFile, pickle.UnpicklingError, ValueError, OSError) as e:
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        if "weights_only" in str(e) or "weights only" in str(e).lower():
+            # torch's advice here (to load with code execution enabled) is never what a user should do
+            first = "it holds something other than tensors and plain values, or is not a torch file at all"
         raise CheckpointError(f"checkpoint {path} is corrupt or not a causalvad checkpoint: {first}") from None
     if not isinstance(state, dict):
         raise CheckpointError(f"checkpoint {path} holds a {type(state).__name__}, expected a dict")

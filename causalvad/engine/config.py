@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 
@@ -31,6 +32,42 @@ class TrainConfig:
     max_val_samples: int = 0  # 0 = the whole val split
     threads: int = 0
     device: str = "auto"  # auto | cpu | cuda
+    ego_dropout: float = 0.0  # probability of zeroing a sample's ego status in training (engine/ego_dropout.py)
+
+
+_POSITIVE_INTS = ("batch_size", "log_every_steps", "val_every_epochs", "checkpoint_every_steps")
+_NON_NEGATIVE_INTS = ("max_steps", "warmup_steps", "max_val_samples", "threads", "seed")
+_FLAGS = {"epochs": "--epochs", "max_steps": "--max-steps"}
+
+
+def check_train_config(cfg: TrainConfig) -> None:
+    """Raise ``ValueError`` naming the first ``train.*`` value a run cannot start with."""
+
+    def bad(name, expected):
+        flag = f" ({_FLAGS[name]})" if name in _FLAGS else ""
+        raise ValueError(f"train.{name}{flag} is {getattr(cfg, name)!r}; expected {expected}")
+
+    for name in _POSITIVE_INTS:
+        if getattr(cfg, name) < 1:
+            bad(name, "a positive integer")
+    for name in _NON_NEGATIVE_INTS:
+        if getattr(cfg, name) < 0:
+            bad(name, "0 or a positive integer" + (" (0 = train for train.epochs)" if name == "max_steps" else ""))
+    if cfg.max_steps == 0 and cfg.epochs < 1:
+        bad("epochs", "a positive integer (or set train.max_steps > 0)")
+    for name in ("lr", "grad_clip"):
+        if not (math.isfinite(getattr(cfg, name)) and getattr(cfg, name) > 0):
+            bad(name, "a finite number > 0")
+    for name in ("weight_decay", "backbone_lr_mult"):
+        if not (math.isfinite(getattr(cfg, name)) and getattr(cfg, name) >= 0):
+            bad(name, "a finite number >= 0")
+    for name in ("warmup_ratio", "min_lr_ratio"):
+        if not 0.0 <= getattr(cfg, name) <= 1.0:
+            bad(name, "a number in [0, 1]")
+    if not 0.0 <= cfg.ego_dropout <= 1.0:
+        bad("ego_dropout", "a probability in [0, 1]")
+    if cfg.device not in ("auto", "cpu", "cuda"):
+        bad("device", "auto, cpu or cuda")
 
 
 def train_preset(name: str) -> TrainConfig:

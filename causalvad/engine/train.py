@@ -11,6 +11,7 @@ import dataclasses
 import json
 import math
 import os
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,14 +24,12 @@ from causalvad.atomic import atomic_write_text
 from causalvad.config import RunConfig, save_yaml, to_dict
 from causalvad.data.batch import collate
 from causalvad.data.dataset import sequential_batches
-from causalvad.data.store import open_store
+from causalvad.data.store import open_store, remove_stale_temps
 from causalvad.engine.build import build_model, parameter_groups
-from causalvad.engine.checkpoint import (
-    CheckpointError,
-    load_checkpoint,
-    load_model_state,
-    save_checkpoint,
-)
+from causalvad.engine.checkpoint import load_model_state, save_checkpoint
+from causalvad.engine.config import check_train_config
+from causalvad.engine.ego_dropout import drop_ego_status, ego_dropout_mask
+from causalvad.engine.resume import check_resumed_dictionary, decide_resume, prepare_dictionary
 from causalvad.engine.schedule import lr_factor
 
 
@@ -62,6 +61,14 @@ def init_distributed(device_pref: str) -> DistInfo:
             torch.cuda.set_device(device)
         return DistInfo(dist.get_rank(), world_size, device)
     return DistInfo(0, 1, torch.device("cuda") if use_cuda else torch.device("cpu"))
+
+
+def _check_finite_outputs(outputs, step: int) -> None:
+    for f in dataclasses.fields(outputs):
+        value = getattr(outputs, f.name)
+        if torch.is_tensor(value) and value.is_floating_point() and not torch.isfinite(value).all():
+            raise NonFiniteLossError(f"model output {f.name!r} holds NaN or inf at step {step}: the weights diverged; "
+                                     "training stopped (lower train.lr, or check the batch for bad values)")
 
 
 def _check_finite(terms: dict, step: int) -> None:
@@ -105,33 +112,15 @@ def train(cfg: RunConfig, data_dir, out_dir, resume: bool = False, dictionary_pa
 
     from causalvad.model.vad import vad_loss
 
+    if not 0.0 <= cfg.train.ego_dropout <= 1.0:
+        raise ValueError(f"train.ego_dropout is {cfg.train.ego_dropout!r}; expected a probability in [0, 1]")
+    check_train_config(cfg.train)
     info = init_distributed(cfg.train.device)
     out_dir = Path(out_dir)
     if cfg.train.threads > 0:
         torch.set_num_threads(cfg.train.threads)
     last_path = out_dir / "last.pt"
-    if out_dir.exists() and last_path.exists() and not resume:
-        raise FileExistsError(f"{out_dir} already holds a run (last.pt); pass --resume to continue it or choose another --out")
-    dictionary, dictionary_record = None, None
-    if cfg.scis.mode != "none":
-        if dictionary_path is None:
-            raise ValueError(f"scis.mode={cfg.scis.mode!r} needs --dictionary DICT (built by `causalvad build-dictionary`)")
-        from causalvad.hashing import sha256_of_file
-        from causalvad.scis.dictionary import ConfounderDictionary
-
-        dictionary = ConfounderDictionary.load(dictionary_path)
-        dictionary_record = {"path": str(dictionary_path), "sha256": sha256_of_file(dictionary_path)}
-        # the run records the dictionary it trained with: its sizes and algorithm win over the preset's
-        cfg = dataclasses.replace(cfg, scis=dataclasses.replace(cfg.scis, k=tuple(dictionary.k), algorithm=dictionary.algorithm))
-
-    if info.is_main:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        save_yaml(cfg, out_dir / "config.yaml")
-
-    torch.manual_seed(cfg.train.seed)
-    model = build_model(cfg, dictionary).to(info.device)
-    optimizer = torch.optim.AdamW(parameter_groups(model, cfg.train.lr, cfg.train.backbone_lr_mult, cfg.train.weight_decay), lr=cfg.train.lr)
-
+    # every input is checked before anything is written into the run folder
     train_store = open_store(data_dir, "train")
     val_store = open_store(data_dir, "val") if (Path(data_dir) / "val").exists() else None
     from torch.utils.data import DistributedSampler
@@ -140,19 +129,31 @@ def train(cfg: RunConfig, data_dir, out_dir, resume: bool = False, dictionary_pa
                                  shuffle=True, seed=cfg.train.seed, drop_last=True)
     steps_per_epoch = len(sampler) // cfg.train.batch_size
     if steps_per_epoch == 0:
-        raise ValueError(f"train split of {data_dir} has {len(train_store)} samples: fewer than one batch of {cfg.train.batch_size} per process")
+        raise ValueError(f"train split of {data_dir} has {len(train_store)} samples: fewer than one batch of {cfg.train.batch_size} per process (train.batch_size)")
     total_steps = cfg.train.max_steps if cfg.train.max_steps > 0 else cfg.train.epochs * steps_per_epoch
+    cfg, dictionary, dictionary_record = prepare_dictionary(cfg, dictionary_path)
+    asked_resume = resume
+    resume, state = decide_resume(cfg, out_dir, resume)
+    if state is not None:
+        check_resumed_dictionary(state, dictionary_record, dictionary)
+
+    torch.manual_seed(cfg.train.seed)
+    model = build_model(cfg, dictionary).to(info.device)
+    optimizer = torch.optim.AdamW(parameter_groups(model, cfg.train.lr, cfg.train.backbone_lr_mult, cfg.train.weight_decay), lr=cfg.train.lr)
 
     step, best_val = 0, math.inf
     if resume:
-        if not last_path.exists():
-            raise CheckpointError(f"--resume: {last_path} does not exist; nothing to resume")
-        state = load_checkpoint(last_path)
         load_model_state(model, state["model"], str(last_path))
         optimizer.load_state_dict(state["optimizer"])
         step, best_val = int(state["step"]), float(state["best_val"])
         torch.set_rng_state(state["rng"])
-        if info.is_main:
+        if info.is_main and not asked_resume:
+            print(f"{out_dir} holds this run, interrupted at step {step}: resuming it", file=sys.stderr)
+    if info.is_main:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        remove_stale_temps(out_dir)
+        save_yaml(cfg, out_dir / "config.yaml")
+        if resume:
             _truncate_log(out_dir / "log.jsonl", step)
 
     ddp_model = DistributedDataParallel(model, find_unused_parameters=True) if info.world_size > 1 else model
@@ -167,6 +168,8 @@ def train(cfg: RunConfig, data_dir, out_dir, resume: bool = False, dictionary_pa
 
     def checkpoint(name: str) -> None:
         if info.is_main:
+            if not all(torch.isfinite(p).all() for p in model.parameters()):
+                raise NonFiniteLossError(f"the weights hold NaN or inf at step {step}; {name} was not written (lower train.lr)")
             save_checkpoint(out_dir / name, {
                 "model": model.state_dict(), "optimizer": optimizer.state_dict(), "step": step,
                 "epoch": step // steps_per_epoch, "config": to_dict(cfg), "rng": torch.get_rng_state(),
@@ -190,12 +193,19 @@ def train(cfg: RunConfig, data_dir, out_dir, resume: bool = False, dictionary_pa
                 factor = lr_factor(step, total_steps, cfg.train.warmup_steps, cfg.train.warmup_ratio, cfg.train.min_lr_ratio)
                 for group in optimizer.param_groups:
                     group["lr"] = cfg.train.lr * group.get("lr_mult", 1.0) * factor
-                outputs = ddp_model(batch.inputs)
+                inputs = batch.inputs
+                if cfg.train.ego_dropout > 0:
+                    inputs = drop_ego_status(inputs, ego_dropout_mask(len(batch), cfg.train.ego_dropout, cfg.train.seed, step).to(info.device))
+                outputs = ddp_model(inputs)
+                _check_finite_outputs(outputs, step)
                 terms = vad_loss(outputs, batch.targets, cfg.model.loss)
                 _check_finite(terms, step)
                 optimizer.zero_grad(set_to_none=True)
                 terms["total"].backward()
                 grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.train.grad_clip)
+                if not torch.isfinite(grad_norm):
+                    raise NonFiniteLossError(f"the gradient norm is {float(grad_norm)} at step {step}; training stopped before "
+                                             "the weights changed (lower train.lr, or check the batch for bad values)")
                 optimizer.step()
                 step += 1
                 samples_seen += len(batch) * info.world_size

@@ -27,6 +27,9 @@ def add_eval_commands(sub) -> None:
                    help="also split the planning metrics by KEY: command (ST/LR), command_name, or any context key "
                         "of the world (intersection, road_type, cut_in, ...); repeatable")
     p.add_argument("--limit", type=int, default=0, help="first N samples only (0 = all)")
+    p.add_argument("--allow-partial", action="store_true",
+                   help="score a predictions file that covers only part of the split (default: refused); "
+                        "METRICS.json then records the coverage")
     p.add_argument("--seed", type=int, default=0, help="seed of the context noise and of the ego-mlp baseline")
     p.add_argument("--out", default=None, help="METRICS.json (default: print only)")
     p.add_argument("--quiet", action="store_true")
@@ -55,7 +58,7 @@ def _cmd_evaluate(args) -> int:
     result = evaluate(args.data, args.split, checkpoint=args.checkpoint, predictions_path=args.predictions,
                       protocol=args.protocol, collision=args.collision, perturb=args.perturb,
                       context_noise=args.context_noise, limit=args.limit, progress=not args.quiet, seed=args.seed,
-                      group_by=tuple(args.by))
+                      group_by=tuple(args.by), allow_partial=args.allow_partial)
     text = json.dumps(result, indent=1)
     if args.out:
         atomic_write_text(args.out, text)
@@ -63,6 +66,10 @@ def _cmd_evaluate(args) -> int:
     print(f"{result['source']} on {args.split} ({result['num_frames']} frames, protocol {result['protocol']}, collision {planning['collision_method']}):")
     print("  L2 (m)        " + "  ".join(f"{h} {planning['L2'][h]:.3f}" for h in ("1s", "2s", "3s", "avg")))
     print("  collision (%) " + "  ".join(f"{h} {planning['collision'][h]:.2f}" for h in ("1s", "2s", "3s", "avg")))
+    coverage = result["coverage"]
+    if coverage["partial"]:
+        print(f"  coverage      PARTIAL: {coverage['frames_predicted']} of {coverage['frames_expected']} frames "
+              f"({100 * coverage['fraction']:.1f} %)")
     for key, groups in result.get("planning_by", {}).items():
         for name, metrics in groups.items():
             print(f"  {key}={name:<12} L2 avg {metrics['L2']['avg']:.3f} m, collision avg {metrics['collision']['avg']:.2f} % ({metrics['num_frames']} frames)")

@@ -8,6 +8,8 @@ model reads: ``perturb`` on its inputs, ``context_noise`` on its named planning 
 from __future__ import annotations
 
 import contextlib
+import math
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -19,27 +21,42 @@ from causalvad.data.store import open_store
 BASELINES = ("constant-velocity", "ego-mlp")
 
 
+def _finite_number(text: str, flag: str, spec: str, expected: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not math.isfinite(value):
+        raise ValueError(f"{flag} {spec!r}: {text.strip()!r} is not a finite number; expected {expected}")
+    return value
+
+
 def parse_perturb(spec: str | None) -> dict | None:
     """``ego_velocity=0.5`` (a factor) or ``ego_velocity=100mps`` (a fixed speed, m/s)."""
     if not spec:
         return None
+    expected = "ego_velocity=FACTOR or ego_velocity=SPEEDmps (e.g. 0.5, 100mps)"
     key, _, value = spec.partition("=")
-    if key.strip() != "ego_velocity" or not value:
-        raise ValueError(f"--perturb {spec!r}: expected ego_velocity=FACTOR or ego_velocity=SPEEDmps (e.g. 0.5, 100mps)")
+    if key.strip() != "ego_velocity" or not value.strip():
+        raise ValueError(f"--perturb {spec!r}: expected {expected}")
     value = value.strip().lower()
     if value.endswith("mps"):
-        return {"fixed_mps": float(value[:-3])}
-    return {"factor": float(value)}
+        return {"fixed_mps": _finite_number(value[:-3], "--perturb", spec, expected)}
+    return {"factor": _finite_number(value, "--perturb", spec, expected)}
 
 
 def parse_context_noise(spec: str | None) -> dict | None:
     """``agent=0.7`` (ego-agent: the agent queries entering planning) or ``map=0.5`` (ego-map)."""
     if not spec:
         return None
+    expected = "agent=MAGNITUDE or map=MAGNITUDE with MAGNITUDE >= 0 (e.g. agent=0.7)"
     key, _, value = spec.partition("=")
-    if key.strip() not in ("agent", "map") or not value:
-        raise ValueError(f"--context-noise {spec!r}: expected agent=MAGNITUDE or map=MAGNITUDE (e.g. agent=0.7)")
-    return {"target": key.strip(), "magnitude": float(value)}
+    if key.strip() not in ("agent", "map") or not value.strip():
+        raise ValueError(f"--context-noise {spec!r}: expected {expected}")
+    magnitude = _finite_number(value, "--context-noise", spec, expected)
+    if magnitude < 0:
+        raise ValueError(f"--context-noise {spec!r}: the magnitude is negative; expected {expected}")
+    return {"target": key.strip(), "magnitude": magnitude}
 
 
 def ego_mlp_for(data_dir, seed: int = 0, progress: bool = False):
@@ -87,14 +104,26 @@ def model_predictions(model, store, limit: int = 0, perturb: dict | None = None,
         return predict(model, store, limit=limit, progress=progress, input_transform=transform)
 
 
-def align(predictions: dict, store, limit: int = 0) -> tuple[list, np.ndarray, np.ndarray]:
-    """Samples of ``store`` in the order of ``predictions['token']``; every token must exist."""
+def align(predictions: dict, store, limit: int = 0, allow_partial: bool = True,
+          source: str = "predictions") -> tuple[list, np.ndarray, np.ndarray]:
+    """Samples of ``store`` in the order of ``predictions['token']``. Every token must exist
+    and appear once; unless ``allow_partial``, every frame of the split (its first ``limit``)
+    must be predicted."""
     n = min(len(store), limit) if limit > 0 else len(store)
     index = {store[i].token: i for i in range(n)}
-    missing = [t for t in predictions["token"] if str(t) not in index]
+    tokens = [str(t) for t in predictions["token"]]
+    missing = [t for t in tokens if t not in index]
     if missing:
-        raise ValueError(f"{len(missing)} predicted tokens are not in split {store.split!r} (first: {missing[0]!r})")
-    order = np.array([index[str(t)] for t in predictions["token"]], dtype=np.int64)
+        raise ValueError(f"{source}: {len(missing)} predicted tokens are not in split {store.split!r} (first: {missing[0]!r})")
+    repeated = [t for t, c in Counter(tokens).items() if c > 1]
+    if repeated:
+        raise ValueError(f"{source}: field 'token' repeats {len(repeated)} token(s) (first: {repeated[0]!r}); "
+                         "each frame must be predicted once")
+    if len(tokens) < n and not allow_partial:
+        absent = next(t for t in index if t not in set(tokens))
+        raise ValueError(f"{source}: field 'token' covers {len(tokens)} of the {n} frames of split {store.split!r} "
+                         f"(first missing: {absent!r}); predict every frame, or pass --allow-partial to score these only")
+    order = np.array([index[t] for t in tokens], dtype=np.int64)
     samples = [store[i] for i in order]
     return samples, order, predictions["plan"]
 
@@ -141,8 +170,10 @@ def upstream_metrics(predictions: dict, samples: list) -> dict:
 
 def evaluate(data_dir, split: str, checkpoint=None, predictions_path=None, protocol: str = "stp3", collision: str = "grid",
              perturb: str | None = None, context_noise: str | None = None, limit: int = 0, progress: bool = True,
-             seed: int = 0, group_by: tuple[str, ...] = ()) -> dict:
-    """Everything `causalvad evaluate` prints: see the module docstring."""
+             seed: int = 0, group_by: tuple[str, ...] = (), allow_partial: bool = False) -> dict:
+    """Everything `causalvad evaluate` prints: see the module docstring. A predictions file
+    must cover every frame of the split once (``allow_partial`` scores a subset, and
+    ``coverage`` in the result says how much)."""
     from causalvad.engine.inference import load_predictions, load_trained
 
     if (checkpoint is None) == (predictions_path is None):
@@ -164,7 +195,12 @@ def evaluate(data_dir, split: str, checkpoint=None, predictions_path=None, proto
         predictions = model_predictions(model, store, limit=limit, perturb=perturb_args, context_noise=noise_args,
                                         progress=progress, seed=seed)
         source = str(checkpoint)
-    samples, _, _ = align(predictions, store, limit=0)
+    limit = limit if predictions_path is None else 0  # a predictions file is scored on what it covers of the split
+    samples, _, _ = align(predictions, store, limit=limit, allow_partial=allow_partial or predictions_path is None,
+                          source=f"predictions file {predictions_path}" if predictions_path is not None else source)
     result = score(predictions, samples, protocol=protocol, collision=collision, group_by=tuple(group_by))
     result.update({"split": split, "source": source, "perturb": perturb, "context_noise": context_noise})
+    expected = min(len(store), limit) if limit > 0 else len(store)
+    result["coverage"] = {"frames_predicted": len(samples), "frames_in_split": len(store), "frames_expected": expected,
+                          "fraction": len(samples) / max(1, expected), "partial": len(samples) < expected}
     return result

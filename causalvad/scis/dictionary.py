@@ -2,15 +2,19 @@
 
 On disk one safetensors file: tensors ``Z_o (k_o,D)``, ``Z_m (k_m,D)``, ``Z_a (k_a,D)``
 (float32) and string metadata (k, algorithm, seed, embedding width, the SHA-256 of the
-checkpoint it was built from, the backend, how the queries were collected and how many).
-Writing is atomic (temp file + rename); reading never executes code.
+checkpoint it was built from, the backend, how the queries were collected and how many, and
+``tensor_sha256``: the SHA-256 of the three tensors' names, shapes and bytes).
+Writing is atomic (temp file + rename); reading never executes code, verifies the content hash
+(a flipped byte in the tensor data is an error) and refuses NaN or inf prototypes.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -25,6 +29,16 @@ TENSOR_NAMES = ("Z_o", "Z_m", "Z_a")
 
 class DictionaryError(ValueError):
     """A dictionary file that cannot be read, or one that does not fit the model."""
+
+
+def tensor_sha256(tensors: dict[str, torch.Tensor]) -> str:
+    """SHA-256 over each of Z_o, Z_m, Z_a as float32: its name, shape and little-endian bytes."""
+    digest = hashlib.sha256()
+    for name in TENSOR_NAMES:
+        t = tensors[name].detach().to("cpu", torch.float32).contiguous()
+        digest.update(f"{name}:{tuple(t.shape)}:".encode())
+        digest.update(t.numpy().astype("<f4").tobytes())
+    return digest.hexdigest()
 
 
 @dataclass
@@ -52,6 +66,9 @@ class ConfounderDictionary:
         for name, shape in widths.items():
             if len(shape) != 2 or shape[0] < 1:
                 raise DictionaryError(f"{self._where()}: tensor {name} has shape {shape}; expected (k, D) with k >= 1")
+            if not torch.isfinite(getattr(self, name)).all():
+                raise DictionaryError(f"{self._where()}: tensor {name} holds NaN or inf; expected finite prototypes "
+                                      "(rebuild it with `causalvad build-dictionary`)")
         if len({shape[1] for shape in widths.values()}) != 1:
             raise DictionaryError(f"{self._where()}: tensors have different widths {widths}; expected one embedding width D")
 
@@ -96,6 +113,7 @@ class ConfounderDictionary:
             "backend": self.backend,
             "collection": json.dumps(self.collection, sort_keys=True),
             "counts": json.dumps(self.counts, sort_keys=True),
+            "tensor_sha256": tensor_sha256({name: getattr(self, name) for name in TENSOR_NAMES}),
         }
 
     def save(self, path: str | os.PathLike) -> Path:
@@ -140,6 +158,13 @@ class ConfounderDictionary:
             except (ValueError, TypeError) as e:
                 raise DictionaryError(f"{where}: metadata field {name!r} is {meta[name]!r}, which does not parse ({e})") from None
 
+        if "tensor_sha256" in meta:
+            if tensor_sha256(tensors) != meta["tensor_sha256"]:
+                raise DictionaryError(f"{where}: the tensor data does not match metadata field 'tensor_sha256'; the file "
+                                      "is damaged or was edited: rebuild it with `causalvad build-dictionary`")
+        else:
+            warnings.warn(f"{where} has no metadata field 'tensor_sha256' (written by an older version), so its "
+                          "tensor data cannot be verified; rebuild it to add one", stacklevel=2)
         k = field_value("k", json.loads)
         embed_dim = field_value("embed_dim", int)
         dictionary = cls(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 from causalvad.config import apply_overrides
@@ -23,8 +24,19 @@ def build_dictionary_from_checkpoint(checkpoint, data_dir, out, overrides=(), ba
                          "the dictionary is built from the VAD baseline (scis.mode=none)")
     scis_cfg = apply_overrides(cfg, list(overrides)).scis
     out = Path(out)
+    if out.is_dir():
+        raise ValueError(f"--out {out} is a folder; expected a dictionary file path such as {out / 'dict.safetensors'}")
     work_dir = out.parent / f".{out.name}.collect"
     batches = sequential_batches(open_store(data_dir, "train"), batch_size)
-    dictionary = build_dictionary(model, batches, scis_cfg, work_dir, checkpoint_hash=sha256_of_file(state["path"]), progress=progress)
-    dictionary.save(out)
+    # what an interrupted build left behind: its collection folder and half-written temp files
+    for stale in out.parent.glob(f".{out.name}.*.tmp"):
+        stale.unlink(missing_ok=True)
+    if work_dir.exists() and not scis_cfg.keep_embeddings:
+        shutil.rmtree(work_dir)
+    try:
+        dictionary = build_dictionary(model, batches, scis_cfg, work_dir, checkpoint_hash=sha256_of_file(state["path"]), progress=progress)
+        dictionary.save(out)
+    finally:
+        if work_dir.exists() and not scis_cfg.keep_embeddings:
+            shutil.rmtree(work_dir)
     return dictionary

@@ -1,0 +1,167 @@
+"""Property tests: the override parser, the CLI's perturbation parsers and the predictions
+validator give a correct result or a clear error (``ConfigError`` / ``ValueError``), never a
+traceback of another kind."""
+
+import math
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from causalvad.config import ConfigError, apply_overrides, load_yaml, run_preset
+from causalvad.engine.inference import load_predictions
+from causalvad.eval.evaluate import align, parse_context_noise, parse_perturb
+
+BASE = run_preset("smoke")
+FAST = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+
+# ---- the override parser: numbers as Python and YAML 1.2 read them ---------------------------
+
+@pytest.mark.parametrize("raw, value", [
+    ("1e-4", 1e-4), ("2E-3", 2e-3), ("1.5e+2", 150.0), ("3", 3.0), ("-0.5", -0.5), (".5", 0.5), ("1_0.5", 10.5), ("inf", math.inf),
+])
+def test_float_keys_read_numbers_as_python_does(raw, value):
+    assert apply_overrides(BASE, [f"train.lr={raw}"]).train.lr == value
+
+
+@pytest.mark.parametrize("raw, value", [("010", 10), ("0o10", 8), ("0x1F", 31), ("1e1", 10), ("1_000", 1000), ("+7", 7)])
+def test_int_keys_read_yaml_1_2_integers(raw, value):
+    assert apply_overrides(BASE, [f"train.seed={raw}"]).train.seed == value
+
+
+@pytest.mark.parametrize("raw", ["yes", "on", "1", "maybe"])
+def test_only_true_and_false_are_booleans(raw):
+    with pytest.raises(ConfigError, match="model.frozen_bn.*true or false"):
+        apply_overrides(BASE, [f"model.frozen_bn={raw}"])
+
+
+def test_yaml_1_2_scalars():
+    assert load_yaml("[1e-4, 010, 0o17, yes, .inf, ~, true]") == [1e-4, 10, 15, "yes", math.inf, None, True]
+    assert math.isnan(load_yaml(".nan"))
+
+
+@FAST
+@given(st.floats(allow_nan=False, allow_infinity=False))
+def test_any_float_round_trips(x):
+    for text in (repr(x), f"{x:e}", f"{x:E}"):
+        assert apply_overrides(BASE, [f"train.lr={text}"]).train.lr == float(text)
+
+
+@FAST
+@given(st.integers(min_value=-10**12, max_value=10**12))
+def test_any_integer_round_trips(n):
+    assert apply_overrides(BASE, [f"train.seed={n}"]).train.seed == n
+    k = abs(n) + 1
+    assert apply_overrides(BASE, [f"scis.k=[{k},{k},{k}]"]).scis.k == (k, k, k)
+    assert apply_overrides(BASE, [f"scis.k={k},{k},{k}"]).scis.k == (k, k, k)
+
+
+KEYS = st.sampled_from(["train.lr", "train.seed", "train.device", "scis.k", "model.frozen_bn", "model", "train", "train.lr.x",
+                        "nope", "", ".", "train.", "model.loss"]) | st.text(max_size=12)
+
+
+@FAST
+@given(KEYS, st.text(max_size=30))
+def test_any_override_is_a_result_or_a_config_error(key, value):
+    try:
+        cfg = apply_overrides(BASE, [f"{key}={value}"])
+    except ConfigError:
+        return
+    # accepted: the field kept its type
+    parts = key.strip().split(".")
+    before, after = BASE, cfg
+    for part in parts:
+        before, after = getattr(before, part), getattr(after, part)
+    assert type(after) is type(before)
+
+
+# ---- the perturbation parsers the CLI uses --------------------------------------------------
+
+def test_perturb_and_noise_hand_cases():
+    assert parse_perturb("ego_velocity=0.5") == {"factor": 0.5}
+    assert parse_perturb("ego_velocity=100mps") == {"fixed_mps": 100.0}
+    assert parse_perturb(None) is None
+    assert parse_context_noise("agent=0.7") == {"target": "agent", "magnitude": 0.7}
+    assert parse_context_noise("map=0") == {"target": "map", "magnitude": 0.0}
+    for bad in ("ego_velocity=abc", "ego_velocity=nan", "ego_velocity=infmps", "speed=1", "ego_velocity="):
+        with pytest.raises(ValueError, match="--perturb"):
+            parse_perturb(bad)
+    for bad in ("agent=-0.1", "agent=nan", "ego=0.5", "map="):
+        with pytest.raises(ValueError, match="--context-noise"):
+            parse_context_noise(bad)
+
+
+@FAST
+@given(st.text(max_size=25))
+def test_perturb_parsers_never_raise_anything_else(spec):
+    for parse, needle in ((parse_perturb, "--perturb"), (parse_context_noise, "--context-noise")):
+        try:
+            out = parse(spec)
+        except ValueError as e:
+            assert needle in str(e)
+            continue
+        assert out is None or all(math.isfinite(v) for v in out.values() if isinstance(v, float))
+
+
+# ---- the predictions validator --------------------------------------------------------------
+
+class _Store:
+    split = "val"
+
+    def __init__(self, tokens):
+        self.tokens = tokens
+
+    def __len__(self):
+        return len(self.tokens)
+
+    def __getitem__(self, i):
+        return type("S", (), {"token": self.tokens[i]})()
+
+
+STORE_TOKENS = [f"t{i}" for i in range(6)]
+
+
+@FAST
+@given(st.lists(st.sampled_from(STORE_TOKENS + ["alien"]), max_size=9), st.booleans())
+def test_align_refuses_unknown_repeated_and_partial_tokens(tokens, allow_partial):
+    preds = {"token": np.array(tokens, dtype=np.str_), "plan": np.zeros((len(tokens), 6, 2))}
+    try:
+        samples, order, _ = align(preds, _Store(STORE_TOKENS), allow_partial=allow_partial, source="P")
+    except ValueError as e:
+        message = str(e)
+        if "alien" in tokens:
+            assert "not in split 'val'" in message
+        elif len(set(tokens)) < len(tokens):
+            assert "repeats" in message
+        else:
+            assert not allow_partial and f"covers {len(tokens)} of the 6 frames" in message and "--allow-partial" in message
+        return
+    assert "alien" not in tokens and len(set(tokens)) == len(tokens)
+    assert allow_partial or len(tokens) == 6
+    assert [s.token for s in samples] == tokens and [STORE_TOKENS[i] for i in order] == tokens
+
+
+SHAPES = st.lists(st.integers(0, 7), min_size=0, max_size=4).map(tuple)
+
+
+@FAST
+@given(st.integers(0, 5), SHAPES, st.sampled_from([0.0, np.nan, np.inf]), st.booleans())
+def test_load_predictions_is_a_result_or_a_named_error(n_tokens, plan_shape, fill, with_plan):
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "p.npz"
+        arrays = {"token": np.array([f"t{i}" for i in range(n_tokens)], dtype=np.str_)}
+        if with_plan:
+            arrays["plan"] = np.full(plan_shape, fill)
+        np.savez(path, **arrays)
+        try:
+            preds = load_predictions(path)
+        except ValueError as e:
+            assert str(path) in str(e)
+            return
+    valid_shape = plan_shape == (n_tokens, 6, 2)
+    assert with_plan and valid_shape and (fill == 0.0 or n_tokens == 0)
+    assert preds["plan"].shape == (n_tokens, 6, 2)
