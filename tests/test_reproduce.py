@@ -1,9 +1,12 @@
 """`causalvad reproduce --preset smoke` end to end: every stage, every table key, and resume."""
 
 import json
+import math
+import shutil
 
 import pytest
 
+from causalvad.eval.controls import ORACLE, REFERENCE_PLANNERS
 from causalvad.eval.reproduce import (
     BASELINES,
     CONTEXT_NOISE,
@@ -11,6 +14,7 @@ from causalvad.eval.reproduce import (
     EGO_VELOCITY,
     reproduce,
 )
+from causalvad.eval.verdicts import CLAIMS
 
 
 @pytest.fixture(scope="module")
@@ -20,19 +24,27 @@ def smoke_run(tmp_path_factory):
     return out, report
 
 
+def _own_copy(smoke_run, tmp_path):
+    """A test that reruns `reproduce` works on its own copy (mtimes kept), so tests pass in any order."""
+    out, report = smoke_run
+    mine = shutil.copytree(out, tmp_path / "reproduce", symlinks=True)
+    return mine, mine / report.relative_to(out)
+
+
 def test_every_table_key_is_produced(smoke_run):
     out, report = smoke_run
     tables = json.loads((out / "tables.json").read_text())
-    methods = ["VAD", "CausalVAD", *BASELINES]
+    methods = ["VAD", "CausalVAD", ORACLE, *BASELINES]
     for table in ("main", "counterfactual", "ego_status", "scene_generalization"):
         assert set(tables[table]) == set(methods), table
     for method in methods:
         assert set(tables["main"][method]["L2"]) == {"1s", "2s", "3s", "avg"}
-        assert isinstance(tables["main"][method]["collision"]["avg"], float)
+        assert all(math.isfinite(v) for v in tables["main"][method]["L2"].values()), method
+        assert math.isfinite(tables["main"][method]["collision"]["avg"]), method
         assert set(tables["counterfactual"][method]) == {"val", *COUNTERFACTUAL_SPLITS}
         assert set(tables["ego_status"][method]) == {"clean", *EGO_VELOCITY}
         assert set(tables["scene_generalization"][method]) == {"ST", "LR"}
-    for method in ("VAD", "CausalVAD"):
+    for method in ("VAD", "CausalVAD", ORACLE):
         assert set(tables["context_noise"][method]) == {"clean", *CONTEXT_NOISE}
         assert {"NDS", "mAP", "map_mAP", "minADE", "minFDE", "MR"} <= set(tables["upstream"][method])
         assert {"parameters_M", "latency_ms", "FPS"} <= set(tables["cost"][method])
@@ -48,8 +60,8 @@ def test_every_table_key_is_produced(smoke_run):
         assert (out / "figures" / figure).stat().st_size > 0
 
 
-def test_a_second_run_redoes_no_finished_stage(smoke_run):
-    out, _ = smoke_run
+def test_a_second_run_redoes_no_finished_stage(smoke_run, tmp_path):
+    out, _ = _own_copy(smoke_run, tmp_path)
     checkpoint = out / "runs" / "vad-s0" / "last.pt"
     metrics = out / "metrics" / "VAD-s0" / "val.json"
     before = checkpoint.stat().st_mtime_ns, metrics.stat().st_mtime_ns
@@ -57,8 +69,9 @@ def test_a_second_run_redoes_no_finished_stage(smoke_run):
     assert (checkpoint.stat().st_mtime_ns, metrics.stat().st_mtime_ns) == before
 
 
-def test_full_adds_the_three_ablations(smoke_run):
-    out, _ = smoke_run
+@pytest.mark.slow
+def test_full_adds_the_three_ablations(smoke_run, tmp_path):
+    out, _ = _own_copy(smoke_run, tmp_path)
     reproduce("smoke", out, full=True, progress=False)
     tables = json.loads((out / "tables.json").read_text())
     assert set(tables["ablation_modules"]) == {"PDM only", "IDM only", "PDM + IDM"}
@@ -70,8 +83,9 @@ def test_full_adds_the_three_ablations(smoke_run):
     assert (out / "runs" / "ablation-pdm-k10-3-6-kmeans++-s0" / "summary.json").exists()
 
 
-def test_seeds_report_mean_and_std(smoke_run):
-    out, report = smoke_run
+@pytest.mark.slow
+def test_seeds_report_mean_and_std(smoke_run, tmp_path):
+    out, report = _own_copy(smoke_run, tmp_path)
     reproduce("smoke", out, seeds=2, progress=False)
     tables = json.loads((out / "tables.json").read_text())
     assert tables["meta"]["seeds"] == 2
@@ -79,3 +93,40 @@ def test_seeds_report_mean_and_std(smoke_run):
     assert tables["main"]["VAD"]["L2"]["avg"] == pytest.approx(sum(runs) / 2)
     assert tables["std"]["main"]["VAD"]["L2"]["avg"] == pytest.approx(abs(runs[0] - runs[1]) / 2 ** 0.5)
     assert "±" in report.read_text() and "over 2 seeds" in report.read_text()
+
+
+def test_the_oracle_is_trained_on_the_decorrelated_world_and_scored_on_the_default_one(smoke_run):
+    out, _ = smoke_run
+    tables = json.loads((out / "tables.json").read_text())
+    oracle_manifest = json.loads((out / "oracle_world" / "train" / "manifest.json").read_text())
+    assert oracle_manifest["meta"]["config"]["decorrelated"] is True
+    default_manifest = json.loads((out / "world" / "train" / "manifest.json").read_text())
+    # the same world but for the decorrelation: same size, knobs and seed
+    for key in ("num_train", "seed", "ego_inertia", "co_occurrence", "intersection_decel"):
+        assert oracle_manifest["meta"]["config"][key] == default_manifest["meta"]["config"][key]
+    run_config = (out / "runs" / f"oracle-s0" / "config.yaml").read_text()
+    assert run_config == (out / "runs" / "vad-s0" / "config.yaml").read_text()  # trained exactly like VAD
+    assert ORACLE in tables["main"] and ORACLE in tables["counterfactual"]
+
+
+def test_audit_table_testbed_and_verdicts(smoke_run):
+    out, report = smoke_run
+    tables, report = json.loads((out / "tables.json").read_text()), report.read_text()
+    comparison = tables["audit"]
+    assert comparison["reference"] == "VAD"
+    assert {"VAD", "CausalVAD", ORACLE, *REFERENCE_PLANNERS} <= set(comparison["planners"])
+    assert "events/val/balanced_event_score" in comparison["metrics"]
+    assert any(mid.startswith("pairs/") for mid in comparison["metrics"])
+    expert = comparison["metrics"]["pairs/crosswalk_paint/spurious_sensitivity"]["Expert"]
+    assert expert["mean"] == pytest.approx(0.0, abs=1e-9)  # the expert never responds to paint
+    testbed = tables["testbed"]
+    assert testbed["control"] == ORACLE and isinstance(testbed["bites"], bool)
+    assert [v["claim"] for v in tables["verdicts"]] == [c[0] for c in CLAIMS]
+    # one seed decides nothing: its interval holds the frames' noise only
+    assert all(v["verdict"] in ("inconclusive (1 seed: needs 3)", "not measured") for v in tables["verdicts"])
+    assert not tables["testbed"]["judged"]
+    assert set(tables["world_compare"]["splits"]) >= {"train", "val"}
+    for title in ("Table 8", "Does the testbed bite?", "The paper's claims", "--compare"):
+        assert title in report
+    assert (out / "figures" / "audit.png").stat().st_size > 0
+    assert (out / "audit" / "Oracle-s0.json").exists() and (out / "audit" / "Expert-s0.json").exists()

@@ -97,6 +97,9 @@ def write_report(out: Path, tables: dict, stds: dict, meta: dict, figures: dict)
                        ("ablation_clustering", "Ablation: clustering algorithm")):
         if key in tables:
             lines += ["", f"## {title} (split: val)", "", *_planning_rows(tables[key], stds[key], seeds)]
+    from causalvad.eval.audit_report import audit_lines
+
+    lines += ["", *audit_lines(tables)]
     if figures:
         lines += ["", "## Figures", ""]
         for title, path in figures.items():

@@ -49,6 +49,12 @@ def _world_ready(world: Path) -> bool:
         return False
 
 
+def final_checkpoint(run: Path) -> Path:
+    """The checkpoint every table scores: the final one (VAD reports the last epoch). ``best.pt``
+    is chosen on val, the split scored here, so scoring it would select on the test set."""
+    return Path(run) / "last.pt"
+
+
 def _train_stage(cfg, world: Path, run: Path, dictionary: Path | None, progress: bool) -> Path:
     from causalvad.engine.train import train
 
@@ -64,7 +70,7 @@ def _dictionary_stage(baseline_run: Path, world: Path, path: Path, cfg, progress
     if path.exists():
         return path
     overrides = [f"scis.k=[{','.join(map(str, cfg.scis.k))}]", f"scis.algorithm={cfg.scis.algorithm}", f"scis.seed={cfg.scis.seed}"]
-    build_dictionary_from_checkpoint(baseline_run, world, path, overrides, progress=progress)
+    build_dictionary_from_checkpoint(final_checkpoint(baseline_run), world, path, overrides, progress=progress)
     return path
 
 
@@ -79,7 +85,7 @@ class _Evaluator:
         from causalvad.engine.inference import load_trained
 
         if run not in self.models:
-            self.models[run] = load_trained(run)[0]
+            self.models[run] = load_trained(final_checkpoint(run))[0]
         return self.models[run]
 
     def metrics(self, method: str, seed: int, source, split: str, perturb=None, noise=None, save_predictions=False) -> dict:
@@ -175,7 +181,16 @@ def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=Non
         runs["VAD"].append((seed, vad))
         runs["CausalVAD"].append((seed, causal))
 
-    sources: dict[str, list[tuple[int, object]]] = {m: list(r) for m, r in runs.items()}
+    # The audit's controls: the oracle (VAD on the decorrelated world) for every seed, the
+    # heuristic de-confounders with --full; all scored on the default world like VAD.
+    from causalvad.eval import controls
+
+    _log("the oracle world (the default world's marginals, decorrelated)", progress)
+    oracle_world = controls.oracle_world_stage(world, out / "oracle_world", progress)
+    control = controls.control_runs(base_cfg, world, oracle_world, out, seeds, full, _train_stage, progress)
+    runs[controls.ORACLE] = control.pop(controls.ORACLE)
+
+    sources: dict[str, list[tuple[int, object]]] = {m: list(r) for m, r in {**runs, **control}.items()}
     for method, name in BASELINES.items():
         sources[method] = [(seed, name) for seed in range(seeds)]
 
@@ -211,17 +226,38 @@ def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=Non
         _log("ablations (--full)", progress)
         tables.update(_ablations(base_cfg, world, out, evaluator, runs, seeds, progress))
 
+    _log("the causal audit: paired interventions, event metrics, reliance", progress)
+    audit = _audit_tables(out, world, oracle_world, preset, {**runs, **control}, seeds, progress)
+
     means, stds = _split_std(tables)
     meta = {"preset": preset, "seeds": seeds, "protocol": "stp3", "collision": "grid", "eval_split": "val",
             "machine": f"{platform.machine()}, {torch.get_num_threads()} threads", "torch": torch.__version__,
-            "wall_seconds": time.perf_counter() - started, "full": full}
-    atomic_write_text(out / "tables.json", json.dumps({**means, "std": stds, "meta": meta}, indent=1))
+            "wall_seconds": time.perf_counter() - started, "full": full, "checkpoint": "last.pt (final)"}
+    atomic_write_text(out / "tables.json", json.dumps({**means, **audit, "std": stds, "meta": meta}, indent=1))
     from causalvad.eval.report import write_figures, write_report
 
     figures = write_figures(out, world, runs, progress=progress)
-    report = write_report(out, means, stds, meta, figures)
+    from causalvad.audit.figure import audit_figure
+
+    figures["Causal audit: each planner against VAD, per cause (95 % intervals)"] = audit_figure(audit["audit"], out / "figures" / "audit.png")
+    report = write_report(out, {**means, **audit}, stds, meta, figures)
     _log(f"done in {meta['wall_seconds'] / 60:.1f} min", progress)
     return report
+
+
+def _audit_tables(out: Path, world: Path, oracle_world: Path, preset: str, runs: dict, seeds: int, progress: bool) -> dict:
+    """tables.json's audit blocks: the comparison against VAD, whether the testbed bites, the
+    verdict on each paper claim, and both worlds' statistics side by side."""
+    from causalvad.audit.compare import compare_audits
+    from causalvad.eval import controls
+    from causalvad.eval.verdicts import claim_verdicts, testbed_bites
+    from causalvad.world.stats import compare_world_stats
+
+    pairs = controls.pairs_stage(world, out / "pairs", preset, progress)
+    audits = controls.audit_stage(out, world, pairs, runs, seeds, progress)
+    comparison = compare_audits(audits, reference="VAD")
+    return {"audit": comparison, "testbed": testbed_bites(comparison, control=controls.ORACLE),
+            "verdicts": claim_verdicts(comparison), "world_compare": compare_world_stats(world, oracle_world)}
 
 
 def _upstream_cell(results: list[dict]) -> dict:

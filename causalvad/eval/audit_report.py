@@ -1,0 +1,120 @@
+"""The causal audit's part of report.md: the audit tables, the testbed check, the verdicts and
+both worlds' statistics side by side. Reads only tables.json's ``audit``, ``testbed``,
+``verdicts`` and ``world_compare`` blocks."""
+
+from __future__ import annotations
+
+from causalvad.eval.verdicts import CAUSAL, SPURIOUS, SUITES
+
+RELIANCE = (("agents_swap", "agents swapped"), ("agents_zero", "agents zeroed"), ("map_swap", "map swapped"),
+            ("map_zero", "map zeroed"), ("ego_velocity_zero", "ego velocity x0"))
+
+
+def _num(x, digits: int = 3) -> str:
+    return "–" if x is None or x != x else f"{x:.{digits}f}"
+
+
+def _cell(entry: dict | None, reference: str, planner: str) -> str:
+    if entry is None:
+        return "–"
+    text = _num(entry["mean"]) + (f" ± {_num(entry['std'])}" if entry.get("std") is not None else "")
+    diff = entry.get("diff")
+    if diff is not None and planner != reference and diff["value"] == diff["value"]:
+        lo, hi = diff["ci"]
+        text += f" (Δ {diff['value']:+.3f} [{_num(lo)}, {_num(hi)}])"
+    return text
+
+
+def _table(comparison: dict, columns: list[tuple[str, str]]) -> list[str]:
+    """Planner rows, one column per (metric id, label); the frame / pair count in each header."""
+    metrics, ref = comparison["metrics"], comparison["reference"]
+    columns = [(mid, label) for mid, label in columns if mid in metrics]
+    if not columns:
+        return ["(not measured)"]
+    heads = []
+    for mid, label in columns:
+        frames = {c.get("frames") for c in metrics[mid].values()}
+        heads.append(f"{label} (n={'/'.join(str(f) for f in sorted(frames, key=str))})")
+    lines = ["| planner | " + " | ".join(heads) + " |", "|---|" + "---|" * len(columns)]
+    for planner in comparison["planners"]:
+        cells = [_cell(metrics[mid].get(planner), ref, planner) for mid, _ in columns]
+        if all(c == "–" for c in cells):
+            continue
+        seeds = comparison["seeds"].get(planner, 1)
+        lines.append(f"| {planner} ({seeds} seed{'s' if seeds > 1 else ''}) | " + " | ".join(cells) + " |")
+    return lines
+
+
+def audit_lines(tables: dict) -> list[str]:
+    """The markdown lines of the audit section (empty when tables.json has no audit)."""
+    comparison = tables.get("audit")
+    if not comparison:
+        return []
+    ref = comparison["reference"]
+    lines = [
+        "## Table 8: The causal audit (reference: " + ref + ")",
+        "",
+        f"Each cell: mean ± std over seeds, then (Δ = planner − {ref}, and its 95 % hierarchical bootstrap interval: "
+        "frames or pairs resampled jointly for both planners, seeds resampled per planner). Final checkpoints. "
+        "n = frames or pairs scored.",
+        "",
+        "### 8a: Balanced event score (mean of brake recall and 1 − false-brake rate; higher is better)",
+        "",
+        *_table(comparison, [(f"events/{s}/balanced_event_score", s) for s in ("val", *SUITES)]),
+        "",
+        "### 8b: Events on val",
+        "",
+        *_table(comparison, [(f"events/val/{m}", label) for m, label in (
+            ("brake_recall", "brake recall"), ("false_brake_rate", "false-brake rate"),
+            ("keyframe_l2", "key-frame L2 (m)"), ("l2", "L2, mean of 6 steps (m)"))]),
+        "",
+        "### 8c: Causal interventions: response error ‖Δplan − Δexpert‖ (m, lower is better)",
+        "",
+        *_table(comparison, [(f"pairs/{c}/response_error", c) for c in CAUSAL]),
+        "",
+        "### 8d: Causal interventions: response ratio ‖Δplan‖ / ‖Δexpert‖ (ideal 1)",
+        "",
+        *_table(comparison, [(f"pairs/{c}/response_ratio", c) for c in CAUSAL]),
+        "",
+        "### 8e: Spurious interventions: sensitivity ‖Δplan‖ (m, ideal 0)",
+        "",
+        *_table(comparison, [(f"pairs/{s}/spurious_sensitivity", s) for s in SPURIOUS]),
+        "",
+        "### 8f: Reliance on each input: plan displacement (m) on val when it is swapped with another scene's, or zeroed",
+        "",
+        *_table(comparison, [(f"reliance/{k}", label) for k, label in RELIANCE]),
+        "",
+    ]
+    testbed = tables.get("testbed")
+    if testbed:
+        won, of, need = testbed["better"], testbed["of"], testbed["needed"]
+        lines += [
+            "## Does the testbed bite?",
+            "",
+            f"The positive control ({testbed['control']}: VAD trained on the decorrelated world) beats {testbed['reference']} "
+            f"beyond the 95 % interval on **{won['suites']} of {of['suites']}** counterfactual suites (balanced event score), "
+            f"**{won['causal']} of {of['causal']}** causal interventions (response error) and **{won['spurious']} of "
+            f"{of['spurious']}** spurious interventions (sensitivity). Needed: {need['suites_or_causal']} suites or causes, "
+            f"and {need['spurious']} spurious. Verdict: **{'the testbed bites' if testbed['bites'] else 'the testbed does not bite'}**"
+            + ("." if testbed.get("judged") else f" — not judged: {testbed.get('seeds')} seed(s), the check needs 3 "
+               "(one seed's interval holds the frames' noise only)."),
+            "",
+        ]
+    verdicts = tables.get("verdicts")
+    if verdicts:
+        lines += ["## The paper's claims (CausalVAD against VAD)", "", "| claim | verdict | items better / worse / total | deciding numbers |",
+                  "|---|---|---|---|"]
+        for v in verdicts:
+            numbers = "; ".join(f"{it['metric'].split('/', 1)[1]}: Δ {it['diff']:+.3f} [{_num(it['ci'][0])}, {_num(it['ci'][1])}]"
+                                for it in v["items"][:3])
+            more = f" (+{len(v['items']) - 3} more in tables.json)" if len(v["items"]) > 3 else ""
+            lines.append(f"| {v['claim']} | **{v['verdict']}** | {v['better']} / {v['worse']} / {len(v['items'])} | {numbers}{more} |")
+        lines.append("")
+    compared = tables.get("world_compare")
+    if compared:
+        from causalvad.world.stats import format_world_stats_compare
+
+        lines += ["## The default world beside the oracle world (`causalvad world-stats A --compare B`)", "",
+                  "The marginals match and the confounding correlations are gone:", "", "```",
+                  format_world_stats_compare(compared), "```", ""]
+    return lines
