@@ -22,12 +22,9 @@ from typing import Any, TypeVar
 import yaml
 
 from causalvad.atomic import atomic_write_text
+from causalvad.errors import ConfigError  # noqa: F401  (re-exported: most modules import it from here)
 
 T = TypeVar("T")
-
-
-class ConfigError(ValueError):
-    pass
 
 
 class _Yaml12Loader(yaml.SafeLoader):

@@ -30,6 +30,7 @@ import numpy as np
 
 from causalvad import __version__
 from causalvad.atomic import atomic_path, atomic_write_text
+from causalvad.data.lazy_images import LAZY_IMAGE_INDEX, LazyImageStore
 from causalvad.data.sample import DrivingSample
 from causalvad.hashing import sha256_of_file
 
@@ -298,10 +299,8 @@ def open_store(root, split: str, verify: bool = True) -> Store:
     """Open a split. A split converted from nuScenes with lazy images (an ``images.json`` beside
     its manifest) reads its camera JPEGs on access instead of from the shards."""
     store = Store(root, split, verify=verify)
-    image_index = Path(root) / split / "images.json"
+    image_index = Path(root) / split / LAZY_IMAGE_INDEX
     if image_index.exists():
-        from causalvad.data.nuscenes_convert import LazyImageStore
-
         return LazyImageStore(store, image_index)
     return store
 

@@ -69,7 +69,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from causalvad.config import ConfigError
+from causalvad.errors import ConfigError
 
 MODES = ("none", "pdm", "idm", "both")
 ALGORITHMS = ("kmeans++", "kmeans", "kmedoids")
