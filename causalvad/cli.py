@@ -100,6 +100,10 @@ def _parser() -> argparse.ArgumentParser:
 
     add_audit_commands(sub)
 
+    from causalvad.sim.commands import add_sim_commands
+
+    add_sim_commands(sub)
+
     from causalvad.world.pairs_command import add_interventions_command
 
     add_interventions_command(sub)

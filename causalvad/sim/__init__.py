@@ -1,0 +1,22 @@
+"""Closed-loop driving in the Causal Driving World.
+
+  routes.py        closed-loop routes: scenes drawn from a split's SCM, 20-40 s, the expert's log
+  env.py           DrivingEnv (gymnasium): plan in, world-rendered observation out
+  observe.py       the observation: world.frames.build_frames on windowed simulated arrays
+  controller.py    pure pursuit + speed loop on the world's kinematic bicycle (10 Hz)
+  reactive.py      the world's IDM stepped against the simulated ego (reactive mode)
+  infractions.py   collisions (NAVSIM's at-fault rule), off-road, route deviation, blocking
+  roadmap.py       drivable area, lanes and junction box for the metrics
+  collisions.py    ego box, contacts, nuPlan collision types
+  pdms.py          NAVSIM's PDM score of one rollout (pure)
+  pdms_frames.py   PDMS on a route's key frames (4 s non-reactive rollouts)
+  driving_score.py Bench2Drive-style DS / RC / SR (pure)
+  planners.py      one planner interface: sample -> plan (6,2); runs, baselines, expert
+  drive.py         `causalvad drive` -> DRIVE.json
+  inertia.py       the inertia test (start behind a lead that drives off)
+  video.py         rollout GIF / MP4 through matplotlib's animation writers
+  commands.py      the CLI registration
+
+Imports point down: sim/ uses world/, data/, eval/ helpers, audit.planners and the model's
+public interface; only cli.py imports sim/.
+"""

@@ -1,0 +1,81 @@
+"""`causalvad drive`: argument parsing and the printed summary."""
+
+from __future__ import annotations
+
+DRIVE_DESCRIPTION = (
+    "Drive a planner closed loop over a split's routes in the Causal Driving World (scenes drawn from the split's SCM, "
+    "20-40 s each; plans tracked by pure pursuit + a speed loop on the world's kinematic bicycle at 10 Hz, re-planned "
+    "at 2 Hz). Scores the Bench2Drive-style driving score, route completion and success rate (with infractions, their "
+    "time and place, and per-ability success), and NAVSIM's PDMS with every sub-score on each route's key frames "
+    "(4 s non-reactive rollouts from the logged state, the world's expert as reference). A run is driven with its "
+    "final last.pt, never best.pt. Writes DRIVE.json (the same command writes the same bytes)."
+)
+
+
+def add_sim_commands(sub) -> None:
+    p = sub.add_parser("drive", help="closed-loop driving: driving score / success rate and PDMS -> DRIVE.json",
+                       description=DRIVE_DESCRIPTION)
+    p.add_argument("--checkpoint", required=True,
+                   help="run folder (its last.pt) or .pt file, or constant-velocity | ego-mlp | expert | always-brake")
+    p.add_argument("--data", required=True, help="world store folder (its recorded world config; ego-mlp trains on its train split)")
+    p.add_argument("--split", default="val", help="split whose SCM the routes are drawn from (val, train, or a cf_* suite)")
+    p.add_argument("--routes", type=int, default=10, help="number of routes (route i is the same for every planner)")
+    p.add_argument("--first-route", type=int, default=0, help="index of the first route")
+    p.add_argument("--reactive", dest="reactive", action="store_true", default=False,
+                   help="the ego's lane group reacts to the simulated ego (the world's IDM)")
+    p.add_argument("--non-reactive", dest="reactive", action="store_false", help="agents replay their logs (default; NAVSIM's mode)")
+    p.add_argument("--perturb", default=None, help="ego_velocity=FACTOR or ego_velocity=SPEEDmps on what the planner reads")
+    p.add_argument("--replan-hz", type=float, default=2.0, help="re-planning rate (must divide the world's 10 Hz)")
+    p.add_argument("--pdms-every", type=float, default=2.0, help="seconds between the key frames PDMS scores (0: no PDMS)")
+    p.add_argument("--duration", type=float, default=None, help="fixed route duration in s (default: drawn in 20..40)")
+    p.add_argument("--inertia", type=int, default=0, metavar="N", help="also run the inertia test on N routes")
+    p.add_argument("--video", type=int, default=0, metavar="K", help="write the first K rollouts as GIFs beside --out")
+    p.add_argument("--seed", type=int, default=0, help="seed of the ego-mlp baseline")
+    p.add_argument("--out", required=True, help="DRIVE.json")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(handler=_cmd_drive)
+
+
+def format_drive(result: dict) -> str:
+    d, p = result["driving"], result["pdms"]
+    lines = [f"closed loop: {result['planner']} on {result['split']} ({d['num_routes']} routes, "
+             f"{'reactive' if result['reactive'] else 'non-reactive'}, perturb {result['perturb']})",
+             f"  DS {d['driving_score']:.2f}  RC {d['route_completion']:.3f}  SR {d['success_rate']:.3f}  "
+             f"infractions/route " + ", ".join(f"{k} {v:.2f}" for k, v in d["infractions_per_route"].items() if v)]
+    if p.get("num_frames"):
+        lines.append(f"  PDMS {p['pdms']:.4f}  NC {p['nc']:.3f}  DAC {p['dac']:.3f}  TTC {p['ttc']:.3f}  EP {p['ep']:.3f}  "
+                     f"C {p['comfort']:.3f}  ({p['num_frames']} frames)")
+    abilities = {k: v for k, v in d.get("abilities", {}).items() if v["num_routes"]}
+    if abilities:
+        lines.append("  ability success: " + ", ".join(f"{k} {v['success_rate']:.2f} ({v['num_routes']})" for k, v in abilities.items()))
+    if "inertia" in result:
+        i = result["inertia"]
+        lines.append(f"  inertia: started within 3 s {i['start_rate']:.2f} of {i['num_routes']} routes, "
+                     f"mean time to start {i['mean_time_to_start_s']}")
+    return "\n".join(lines)
+
+
+def _cmd_drive(args) -> int:
+    from pathlib import Path
+
+    from causalvad.eval.evaluate import parse_perturb
+    from causalvad.sim.drive import run_drive, write_drive_json
+    from causalvad.world.pairs_store import read_world_config
+
+    if not str(args.out).endswith(".json"):
+        raise ValueError(f"--out {args.out}: expected a file name ending in .json")
+    world = read_world_config(args.data)
+    perturb = parse_perturb(args.perturb)
+    video_dir = Path(args.out).parent / (Path(args.out).stem + "_videos") if args.video > 0 else None
+    result = run_drive(world, args.split, args.checkpoint, data_dir=args.data, routes=args.routes, reactive=args.reactive,
+                       perturb=perturb, replan_hz=args.replan_hz, pdms_every_s=args.pdms_every, first_route=args.first_route,
+                       video=args.video, video_dir=video_dir, progress=not args.quiet, duration_s=args.duration, seed=args.seed)
+    if args.inertia > 0:
+        from causalvad.sim.inertia import run_inertia
+
+        result["inertia"] = run_inertia(world, args.checkpoint, data_dir=args.data, routes=args.inertia, perturb=perturb,
+                                        reactive=args.reactive, seed=args.seed)
+    write_drive_json(args.out, result)
+    print(format_drive(result))
+    print(f"wrote {args.out}" + (f" and {args.video} video(s) in {video_dir}" if video_dir else ""))
+    return 0

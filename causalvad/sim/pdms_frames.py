@@ -1,0 +1,69 @@
+"""PDMS on a route's key frames, NAVSIM's protocol: from the *logged* state at each scored frame,
+the planner's plan is tracked open loop for 4 s at 10 Hz (``controller.track``; past the plan's
+3 s it continues at its last segment's speed) while the agents replay their logs; the expert's
+logged 4 s from the same state is the reference planner (NAVSIM's PDM-Closed).
+
+The observation of a frame is rendered from the log (the ego is the expert there), exactly as a
+stored sample of the world would be; a temporal model starts each frame afresh (frames are
+scored independently, as NAVSIM's are).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from causalvad.sim.controller import EgoState, track
+from causalvad.sim.observe import render_observation
+from causalvad.sim.pdms import Agents, Rollout, pdm_score
+from causalvad.sim.roadmap import RoadGeometry
+
+HORIZON_S = 4.0
+TTC_TAIL_STEPS = 9  # TTC looks 0.9 s past the rollout's last state
+
+
+def rollout_of(states: list[EgoState], dt: float) -> Rollout:
+    return Rollout(np.array([s.xy for s in states]), np.array([s.yaw for s in states]), np.array([s.speed for s in states]),
+                   np.array([s.accel for s in states]), np.array([s.speed * s.yaw_rate for s in states]), dt)
+
+
+def frame_steps(route, every_s: float) -> list[int]:
+    """Sim steps of the scored frames: every ``every_s`` s from the hand-over, while the log holds
+    the 4 s rollout and TTC's look-ahead, and not past the goal."""
+    dt = route.dt
+    horizon = int(round(HORIZON_S / dt))
+    last = min(route.goal_step, route.sim.ego.xy.shape[0] - 1 - horizon - TTC_TAIL_STEPS)
+    stride = max(1, int(round(every_s / dt)))
+    return list(range(route.start_step, last + 1, stride))
+
+
+def score_route_frames(route, planner, world, every_s: float = 2.0, road: RoadGeometry | None = None) -> list[dict]:
+    """[per-frame PDMS record] over ``frame_steps(route, every_s)``. ``planner(sample)`` -> (6,2);
+    the expert planner (``planners.ExpertPlanner``) is asked through ``expert_plan`` on the log."""
+    from causalvad.sim.planners import ExpertPlanner, expert_plan
+
+    log = route.sim
+    dt = route.dt
+    horizon = int(round(HORIZON_S / dt))
+    road = road or RoadGeometry(log.scene.road)
+    log_s = log.scene.route.project(log.ego.xy)[0]
+    tr = log.tracks
+    cache: dict = {}
+    frames = []
+    for n, k in enumerate(frame_steps(route, every_s)):
+        sample = render_observation(log, log.ego, tr, k, world, route.split, route.name + "-pdms", route.sensor_seed,
+                                    10_000 + n, log_s, cache)
+        planner.reset()
+        plan = expert_plan(route, log.ego, tr, k) if isinstance(planner, ExpertPlanner) else planner(sample)
+        e = log.ego
+        state = EgoState(float(e.xy[k, 0]), float(e.xy[k, 1]), float(e.yaw[k]), float(e.speed[k]), float(e.accel[k - 1]),
+                         float(e.yaw_rate[k - 1]))
+        roll = rollout_of(track(plan, state, horizon, dt), dt)
+        span = slice(k, k + horizon + 1)
+        reference = Rollout(e.xy[span], e.yaw[span], e.speed[span], e.accel[span], e.speed[span] * e.yaw_rate[span], dt)
+        ahead = slice(k, k + horizon + 1 + TTC_TAIL_STEPS)
+        agents = Agents(tr.xy[:, ahead], tr.yaw[:, ahead], tr.speed[:, ahead], tr.size, tr.labels)
+        score = pdm_score(roll, agents, road, log.scene.route, reference)
+        frames.append({"time_s": round(k * dt, 2), **{key: score[key] for key in
+                       ("pdms", "nc", "dac", "ttc", "ep", "comfort", "progress_m", "reference_progress_m",
+                        "collision_time_s", "ttc_time_s", "comfort_bounds")}})
+    return frames

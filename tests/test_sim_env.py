@@ -1,0 +1,157 @@
+"""The closed loop on the smoke world (raster only, for speed): gymnasium's checker, the
+sanity every planner must show, determinism, the reactive agents and the controller."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from causalvad.world.config import world_preset
+
+ROUTES = 4
+
+
+@pytest.fixture(scope="module")
+def world():
+    return dataclasses.replace(world_preset("smoke"), sensors=("raster",))
+
+
+@pytest.fixture(scope="module")
+def drives(world):
+    from causalvad.sim.drive import run_drive
+
+    return {p: run_drive(world, "val", p, routes=ROUTES, pdms_every_s=2.0) for p in ("expert", "constant-velocity", "always-brake")}
+
+
+def test_check_env(world):
+    from gymnasium.utils.env_checker import check_env
+
+    from causalvad.sim.env import DrivingEnv
+
+    env = DrivingEnv(world, "val", duration_s=20.0)
+    check_env(env, skip_render_check=True)
+    obs, info = env.reset(seed=3)
+    assert env.observation_space.contains(obs)
+    assert env.sample.validate() is env.sample and info["token"] == env.sample.token
+
+
+def test_expert_drives_clean(drives):
+    r = drives["expert"]
+    assert r["pdms"]["pdms"] >= 0.95 and r["driving"]["driving_score"] >= 95
+    assert all(not rec["infractions"] for rec in r["routes"]) and r["driving"]["success_rate"] == 1.0
+
+
+def test_constant_velocity_is_clearly_worse(drives):
+    e, cv = drives["expert"], drives["constant-velocity"]
+    assert cv["driving"]["driving_score"] < e["driving"]["driving_score"] - 20
+    assert cv["pdms"]["pdms"] < e["pdms"]["pdms"] - 0.05
+
+
+def test_always_brake_makes_no_progress(drives):
+    b = drives["always-brake"]
+    assert b["driving"]["route_completion"] < 0.05
+    # EP counts the braking distance (about 6 m from 10 m/s) against the expert's ~40 m in 4 s.
+    assert b["pdms"]["ep"] < 0.25
+    assert all(rec["end"] == "scenario_timeout" for rec in b["routes"])
+
+
+def test_same_seed_same_drive_json(world, drives):
+    from causalvad.sim.drive import run_drive
+
+    again = run_drive(world, "val", "constant-velocity", routes=ROUTES, pdms_every_s=2.0)
+    assert json.dumps(again, sort_keys=True) == json.dumps(drives["constant-velocity"], sort_keys=True)
+
+
+def test_reactive_followers_reproduce_the_log(world):
+    """With the expert's log as the ego, the stepped IDM gives the logged followers back."""
+    from causalvad.sim.reactive import ReactiveAgents
+    from causalvad.sim.routes import draw_route
+
+    for index in range(10):
+        route = draw_route(world, "val", index)
+        log = route.sim
+        followers = [i for i, sp in enumerate(log.tracks.specs) if sp.role == "follower"]
+        if followers:
+            break
+    else:
+        pytest.skip("no route with a follower among the first 10")
+    agents = ReactiveAgents(log.tracks, route.start_step, route.dt)
+    s, d = log.scene.route.project(log.ego.xy)
+    for k in range(route.start_step, route.limit_step):
+        agents.advance(float(s[k]), float(d[k]), float(log.ego.speed[k]))
+    span = slice(route.start_step, route.limit_step)
+    np.testing.assert_allclose(agents.tracks.xy[followers, span], log.tracks.xy[followers, span], atol=1e-9)
+
+
+def test_reactive_expert_is_clean(world):
+    from causalvad.sim.drive import run_drive
+
+    r = run_drive(world, "val", "expert", routes=2, reactive=True, pdms_every_s=0)
+    assert r["driving"]["driving_score"] >= 95 and r["reactive"] is True
+
+
+def test_controller_tracks_a_plan():
+    from causalvad.sim.controller import EgoState, track
+
+    start = EgoState(0.0, 0.0, np.pi / 2, 10.0)
+    plan = np.stack([np.zeros(6), 10 * 0.5 * np.arange(1, 7)], 1)  # straight on at 10 m/s
+    states = track(plan, start, 30, 0.1)
+    assert states[-1].y == pytest.approx(30.0, abs=0.05) and abs(states[-1].x) < 1e-6
+    stop = track(np.zeros((6, 2)), start, 40, 0.1)
+    assert stop[-1].speed == 0.0 and stop[-1].y < 8.0
+    with pytest.raises(ValueError, match="shape"):
+        track(np.zeros((5, 2)), start, 10, 0.1)
+
+
+def test_bad_env_arguments(world):
+    from causalvad.config import ConfigError
+    from causalvad.sim.env import DrivingEnv
+
+    with pytest.raises(ValueError, match="replan_hz"):
+        DrivingEnv(world, "val", replan_hz=3)
+    with pytest.raises(ConfigError, match="nosuch"):
+        DrivingEnv(world, "nosuch")
+    env = DrivingEnv(world, "val")
+    env.reset(options={"route": 0, "duration_s": 20.0})
+    with pytest.raises(ValueError, match="NaN"):
+        env.step(np.full((6, 2), np.nan))
+
+
+def test_drive_command_writes_json_and_video(tmp_path):
+    """`causalvad drive` end to end on a smoke store: DRIVE.json, a GIF, the inertia test."""
+    from causalvad.cli import main
+    from causalvad.world.generate import generate_world
+
+    data = tmp_path / "world"
+    cfg = dataclasses.replace(world_preset("smoke"), sensors=("raster",), num_train=20, num_cf=1)
+    generate_world(data, cfg, splits=["train", "val"], progress=False, workers=1)
+    out = tmp_path / "DRIVE.json"
+    rc = main(["drive", "--checkpoint", "expert", "--data", str(data), "--routes", "1", "--duration", "20",
+               "--pdms-every", "4", "--video", "1", "--inertia", "1", "--out", str(out), "--quiet"])
+    assert rc == 0
+    result = json.loads(out.read_text())
+    assert result["routes"][0]["success"] and result["inertia"]["start_rate"] == 1.0
+    gif = tmp_path / "DRIVE_videos" / "route-val-0000.gif"
+    assert gif.exists() and gif.read_bytes()[:3] == b"GIF"
+    assert main(["drive", "--checkpoint", str(tmp_path / "nope"), "--data", str(data), "--out", str(out), "--quiet"]) == 1
+    assert main(["drive", "--checkpoint", "expert", "--data", str(data), "--out", str(tmp_path / "x.txt")]) == 1
+
+
+def test_observation_matches_the_world_frame_builder(world):
+    """On the expert's log, the windowed render gives the stored sample's inputs (ego status,
+    CAN bus, history, boxes, map) at a mid-route key frame and at the hand-over."""
+    from causalvad.sim.observe import render_observation
+    from causalvad.sim.routes import draw_route
+    from causalvad.world.frames import build_frames
+
+    route = draw_route(world, "val", 1)
+    log = route.sim
+    log_s = log.scene.route.project(log.ego.xy)[0]
+    for k in (0, 7):
+        step = route.start_step + 5 * k
+        ours = render_observation(log, log.ego, log.tracks, step, world, "val", "r", [1], k, log_s)
+        ref = build_frames(log, world, "val", 0, "r", k + 1, world.sensors, np.random.SeedSequence(0), first_frame=k)[-1]
+        for name in ("ego_status", "can_bus", "ego_history", "ego_pose", "boxes", "velocities", "labels", "map_polylines", "map_labels"):
+            np.testing.assert_allclose(getattr(ours, name), getattr(ref, name), atol=1e-9, err_msg=name)
+        assert ours.raster.shape == ref.raster.shape
