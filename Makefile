@@ -15,7 +15,7 @@ $(VENV)/.installed: pyproject.toml Makefile
 	$(PY) -m pip install -q --upgrade pip
 	# torch first and pinned, so nothing below can pull a multi-GB CUDA build
 	$(PY) -m pip install -q $(PIP_EXTRA) "$(TORCH_SPEC)"
-	$(PY) -m pip install -q -e ".[nuscenes,faiss,test]"
+	$(PY) -m pip install -q -e ".[nuscenes,faiss,test,highway]"
 	touch $@
 
 venv: $(VENV)/.installed

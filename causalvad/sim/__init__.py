@@ -12,6 +12,8 @@
   pdms_frames.py   PDMS on a route's key frames (4 s non-reactive rollouts)
   driving_score.py Bench2Drive-style DS / RC / SR (pure)
   planners.py      one planner interface: sample -> plan (6,2); runs, baselines, expert
+  vector.py        batched rollouts: routes in flight, one planner call per step (and PDMS alone)
+  workers.py       routes sharded over worker processes
   drive.py         `causalvad drive` -> DRIVE.json
   inertia.py       the inertia test (start behind a lead that drives off)
   video.py         rollout GIF / MP4 through matplotlib's animation writers

@@ -20,6 +20,10 @@ def add_sim_commands(sub) -> None:
     p.add_argument("--data", required=True, help="world store folder (its recorded world config; ego-mlp trains on its train split)")
     p.add_argument("--split", default="val", help="split whose SCM the routes are drawn from (val, train, or a cf_* suite)")
     p.add_argument("--routes", type=int, default=10, help="number of routes (route i is the same for every planner)")
+    p.add_argument("--sim", default=None, metavar="highway:ENV",
+                   help="drive zero-shot in highway-env instead of the world (ENV: intersection-v1, roundabout-v0, merge-v0, "
+                        "highway-v0; needs the [highway] extra); --data still gives the raster's sensor model")
+    p.add_argument("--episodes", type=int, default=None, help="with --sim: number of episodes (seeds --first-route ...; default --routes)")
     p.add_argument("--first-route", type=int, default=0, help="index of the first route")
     p.add_argument("--reactive", dest="reactive", action="store_true", default=False,
                    help="the ego's lane group reacts to the simulated ego (the world's IDM)")
@@ -31,6 +35,13 @@ def add_sim_commands(sub) -> None:
     p.add_argument("--inertia", type=int, default=0, metavar="N", help="also run the inertia test on N routes")
     p.add_argument("--video", type=int, default=0, metavar="K", help="write the first K rollouts as GIFs beside --out")
     p.add_argument("--seed", type=int, default=0, help="seed of the ego-mlp baseline")
+    p.add_argument("--batch", type=int, default=8, metavar="N",
+                   help="routes driven at once, the planner called once per step on all of them (does not change DRIVE.json)")
+    p.add_argument("--workers", type=int, default=1, metavar="W",
+                   help="processes the routes are sharded over (does not change DRIVE.json; one core each)")
+    p.add_argument("--planner-batch", type=int, default=None, metavar="N",
+                   help="live slots per planner forward (default 1: each observation alone, the serial path's bytes; "
+                        "more pays where a forward is cheap per sample, e.g. a GPU); recorded in DRIVE.json")
     p.add_argument("--out", required=True, help="DRIVE.json")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(handler=_cmd_drive)
@@ -58,6 +69,10 @@ def format_drive(result: dict) -> str:
 def _cmd_drive(args) -> int:
     from pathlib import Path
 
+    if args.sim:
+        from causalvad.sim.highway.drive import cmd_drive_highway
+
+        return cmd_drive_highway(args)
     from causalvad.eval.evaluate import parse_perturb
     from causalvad.sim.drive import run_drive, write_drive_json
     from causalvad.world.pairs_store import read_world_config
@@ -69,12 +84,14 @@ def _cmd_drive(args) -> int:
     video_dir = Path(args.out).parent / (Path(args.out).stem + "_videos") if args.video > 0 else None
     result = run_drive(world, args.split, args.checkpoint, data_dir=args.data, routes=args.routes, reactive=args.reactive,
                        perturb=perturb, replan_hz=args.replan_hz, pdms_every_s=args.pdms_every, first_route=args.first_route,
-                       video=args.video, video_dir=video_dir, progress=not args.quiet, duration_s=args.duration, seed=args.seed)
+                       video=args.video, video_dir=video_dir, progress=not args.quiet, duration_s=args.duration, seed=args.seed,
+                       batch=args.batch, planner_batch=args.planner_batch, workers=args.workers)
     if args.inertia > 0:
         from causalvad.sim.inertia import run_inertia
 
         result["inertia"] = run_inertia(world, args.checkpoint, data_dir=args.data, routes=args.inertia, perturb=perturb,
-                                        reactive=args.reactive, seed=args.seed)
+                                        reactive=args.reactive, seed=args.seed, batch=args.batch,
+                                        planner_batch=args.planner_batch)
     write_drive_json(args.out, result)
     print(format_drive(result))
     print(f"wrote {args.out}" + (f" and {args.video} video(s) in {video_dir}" if video_dir else ""))

@@ -4,8 +4,9 @@ DRIVE.json: {planner, planner_record, split, reactive, perturb, replan_hz, world
 [per route: name, index, road_type, maneuver, abilities, duration_s, length_m, end, end_time_s,
 rc, ds, penalty, success, infractions [{kind, time_s, xy, ...}], contacts, pdms {mean
 sub-scores, num_frames}], driving (``driving_score.aggregate``), pdms
-(``pdms.aggregate_pdms`` over every scored frame), inertia (when run)}. Nothing in it depends
-on the wall clock: the same command gives the same bytes.
+(``pdms.aggregate_pdms`` over every scored frame), planner_batch, inertia (when run)}. Nothing
+in it depends on the wall clock or on ``--batch`` (the routes in flight, ``sim.vector``): the same
+command gives the same bytes.
 """
 
 from __future__ import annotations
@@ -15,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from causalvad.sim.driving_score import aggregate, route_score
+from causalvad.sim.driving_score import aggregate
 from causalvad.sim.pdms import aggregate_pdms
-from causalvad.sim.routes import ABILITIES, draw_route
+from causalvad.sim.routes import ABILITIES
 
 
 def _round(x):
@@ -37,7 +38,10 @@ def _round(x):
 
 
 def drive_route(env, planner, route) -> dict:
-    """Drive one route closed loop -> its record (and the env keeps its history for a video)."""
+    """Drive one route closed loop, one planner call per step (the serial path) -> its record;
+    the env keeps its history for a video."""
+    from causalvad.sim.vector import route_record
+
     obs, info = env.reset(options={"route_object": route})
     planner.reset()
     while True:
@@ -45,49 +49,88 @@ def drive_route(env, planner, route) -> dict:
         obs, reward, terminated, truncated, info = env.step(plan)
         if terminated or truncated:
             break
-    mon = env.monitor
-    score = route_score(mon.route_completion, mon.infractions)
-    lat = route.sim.scene.latents
-    return {"name": route.name, "index": route.index, "road_type": lat.road_type, "maneuver": lat.maneuver,
-            "abilities": list(route.abilities), "duration_s": route.duration_s, "length_m": route.length_m,
-            "end": info["end"], "end_time_s": info["time_s"], **score, "infractions": mon.infractions,
-            "contacts": mon.contacts}
+    return route_record(env, route, info)
 
 
-def run_drive(world, split: str, planner_spec: str, data_dir=None, routes: int = 10, reactive: bool = False,
+def run_drive(world, split: str, planner_spec, data_dir=None, routes: int = 10, reactive: bool = False,
               perturb: dict | None = None, replan_hz: float = 2.0, pdms_every_s: float = 2.0, first_route: int = 0,
-              video: int = 0, video_dir=None, progress: bool = False, duration_s=None, seed: int = 0) -> dict:
-    """Everything DRIVE.json holds (see the module doc)."""
-    from causalvad.sim.env import DrivingEnv
-    from causalvad.sim.pdms_frames import score_route_frames
-    from causalvad.sim.planners import make_planner
+              video: int = 0, video_dir=None, progress: bool = False, duration_s=None, seed: int = 0,
+              batch: int = 8, planner_batch: int | None = None, workers: int = 1) -> dict:
+    """Everything DRIVE.json holds (see the module doc).
+
+    ``planner_spec``: a ``--checkpoint`` spec, or a planner object with ``plan_batch`` (then
+    ``perturb`` and ``seed`` are the caller's business). ``batch``: routes in flight
+    (``sim.vector``; does not change the result); ``planner_batch``: live slots per planner
+    forward (default ``planners.PLANNER_BATCH`` = 1: every query alone, the serial path). It is
+    recorded, since a learned planner's plans differ in the last float bits between sizes.
+    ``workers`` > 1: routes sharded over that many processes (``sim.workers``; a spec only).
+    """
+    from causalvad.sim.planners import PLANNER_BATCH, make_planner
+    from causalvad.sim.routes import draw_route
+    from causalvad.sim.vector import drive_many
 
     if routes < 1:
         raise ValueError(f"--routes {routes}: expected at least 1")
-    env = DrivingEnv(world, split, reactive=reactive, replan_hz=replan_hz, duration_s=duration_s)
-    planner, record = make_planner(planner_spec, data_dir, env, perturb=perturb, seed=seed)
-    if perturb and planner_spec in ("expert", "always-brake"):
-        raise ValueError(f"--perturb acts on what a planner reads; {planner_spec} reads no ego status")
-    records, all_frames = [], []
-    iterator = range(first_route, first_route + routes)
+    if workers < 1:
+        raise ValueError(f"--workers {workers}: expected at least 1")
+    planner_batch = PLANNER_BATCH if planner_batch is None else int(planner_batch)
+    if isinstance(planner_spec, str) or isinstance(planner_spec, Path):
+        planner_spec = str(planner_spec)
+        if perturb and planner_spec in ("expert", "always-brake"):
+            raise ValueError(f"--perturb acts on what a planner reads; {planner_spec} reads no ego status")
+        planner, record = make_planner(planner_spec, data_dir, None, perturb=perturb, seed=seed)
+        name = planner_spec
+    else:
+        planner, record, name = planner_spec, {"object": type(planner_spec).__name__}, type(planner_spec).__name__
+    bar = None
     if progress:
         from tqdm import tqdm
 
-        iterator = tqdm(iterator, desc=f"drive {planner_spec} on {split}", unit="route")
-    for i in iterator:
-        route = draw_route(world, split, i, duration_s)
-        rec = drive_route(env, planner, route)
-        if video_dir is not None and i - first_route < video:
+        bar = tqdm(total=routes, desc=f"drive {name} on {split}", unit="route")
+    videos: dict[int, str] = {}
+
+    def on_done(position, env, rec):
+        if video_dir is not None and position < video:
             from causalvad.sim.video import write_route_video
 
-            rec["video"] = str(write_route_video(env, Path(video_dir) / f"{route.name}.gif"))
-        frames = score_route_frames(route, planner, world, every_s=pdms_every_s, road=env.road) if pdms_every_s > 0 else []
-        all_frames += frames
+            videos[position] = str(write_route_video(env, Path(video_dir) / f"{env.route.name}.gif"))
+
+    indices = list(range(first_route, first_route + routes))
+    options = dict(reactive=reactive, replan_hz=replan_hz, duration_s=duration_s, pdms_every_s=pdms_every_s, batch=batch,
+                   planner_batch=planner_batch)
+    if workers > 1:
+        if not isinstance(planner_spec, str):
+            raise ValueError("workers > 1 needs a planner spec (each worker loads its own planner), not a planner object")
+        import torch
+
+        from causalvad.sim.workers import drive_sharded, shard_jobs
+
+        base = {"world": world, "split": split, "spec": planner_spec, "data_dir": data_dir, "perturb": perturb, "seed": seed,
+                "duration_s": duration_s, "video": video, "video_dir": video_dir, "options": options}
+        jobs = shard_jobs(base, indices, workers, max(1, torch.get_num_threads() // workers))
+        done, videos = [], {}
+        for position, rec, frames in drive_sharded(jobs, workers):
+            done.append((rec, frames))
+            if "video" in rec:
+                videos[position] = rec.pop("video")
+        if bar is not None:
+            bar.update(routes)
+    else:
+        makers = [lambda i=i: draw_route(world, split, i, duration_s) for i in indices]
+        done = drive_many(world, split, planner, makers, on_done=on_done, progress=bar, **options)
+    if bar is not None:
+        bar.close()
+    records, all_frames = [], []
+    for position, (rec, frames) in enumerate(done):
+        if position in videos:
+            rec["video"] = videos[position]
         rec["pdms"] = aggregate_pdms(frames)
+        all_frames += frames
         records.append(rec)
     return _round({
-        "planner": planner_spec, "planner_record": record, "split": split, "reactive": bool(reactive),
+        "planner": name, "planner_record": record, "split": split, "reactive": bool(reactive),
         "perturb": perturb, "replan_hz": replan_hz, "world_seed": world.seed, "pdms_every_s": pdms_every_s,
+        "planner_batch": planner_batch,
         "routes": records, "driving": aggregate(records, ABILITIES), "pdms": aggregate_pdms(all_frames),
     })
 

@@ -67,24 +67,32 @@ def time_to_start(times: np.ndarray, speeds: np.ndarray, t_go: float) -> float |
     return None if len(moving) == 0 else float(times[moving[0]] - t_go)
 
 
-def run_inertia(world, planner_spec: str, data_dir=None, routes: int = 10, perturb=None, reactive: bool = False,
-                seed: int = 0) -> dict:
-    from causalvad.sim.drive import drive_route
-    from causalvad.sim.env import DrivingEnv
-    from causalvad.sim.planners import make_planner
+def run_inertia(world, planner_spec, data_dir=None, routes: int = 10, perturb=None, reactive: bool = False,
+                seed: int = 0, batch: int = 8, planner_batch: int | None = None) -> dict:
+    """The inertia test on ``routes`` routes (``planner_spec``: a spec or a planner object, as
+    ``drive.run_drive``; ``batch`` routes in flight, which does not change the result)."""
+    from causalvad.sim.drive import _round
+    from causalvad.sim.planners import PLANNER_BATCH, make_planner
+    from causalvad.sim.vector import drive_many
 
-    env = DrivingEnv(world, "val", reactive=reactive)
-    planner, _ = make_planner(planner_spec, data_dir, env, perturb=perturb, seed=seed)
+    if isinstance(planner_spec, str):
+        planner, _ = make_planner(planner_spec, data_dir, None, perturb=perturb, seed=seed)
+    else:
+        planner = planner_spec
+    drawn = [inertia_route(world, i) for i in range(routes)]
+    starts: dict[int, float | None] = {}
+
+    def on_done(position, env, rec):
+        starts[position] = time_to_start(np.asarray(env.history["t"]), np.asarray(env.history["speed"]), drawn[position][1])
+
+    done = drive_many(world, "val", planner, [route for route, _ in drawn], reactive=reactive, pdms_every_s=0.0, batch=batch,
+                      planner_batch=PLANNER_BATCH if planner_batch is None else int(planner_batch), on_done=on_done)
     records = []
-    for i in range(routes):
-        route, t_go = inertia_route(world, i)
-        rec = drive_route(env, planner, route)
-        start = time_to_start(np.asarray(env.history["t"]), np.asarray(env.history["speed"]), t_go)
+    for position, ((route, t_go), (rec, _)) in enumerate(zip(drawn, done)):
+        start = starts[position]
         records.append({"name": route.name, "lead_start_s": round(t_go, 3), "time_to_start_s": start,
                         "started_within_3s": bool(start is not None and start <= START_WITHIN_S),
                         "rc": rec["rc"], "infractions": rec["infractions"]})
-    from causalvad.sim.drive import _round
-
-    starts = [r["time_to_start_s"] for r in records if r["time_to_start_s"] is not None]
+    started = [r["time_to_start_s"] for r in records if r["time_to_start_s"] is not None]
     return _round({"num_routes": routes, "start_rate": float(np.mean([r["started_within_3s"] for r in records])),
-            "mean_time_to_start_s": float(np.mean(starts)) if starts else None, "routes": records})
+                   "mean_time_to_start_s": float(np.mean(started)) if started else None, "routes": records})

@@ -134,15 +134,19 @@ def time_to_collision(roll: Rollout, agents: Agents, areas: dict) -> tuple[float
     heading = np.stack([np.cos(roll.yaw), np.sin(roll.yaw)], axis=-1)
     ignored: set[int] = set()
     reach = np.hypot(ag.size[:, 0], ag.size[:, 1]) / 2 + 3.0
-    for t in range(n):
-        if roll.speed[t] < TTC_STOPPED_SPEED:
-            continue
-        for off in TTC_OFFSETS:
-            shift = heading[t] * roll.speed[t] * off * roll.dt
-            box = corners[t] + shift
-            near = np.flatnonzero(np.linalg.norm(ag.xy[:, t + off] - box.mean(axis=0), axis=-1) < reach)
+    # Candidates of every (step, offset) at once: agents whose centre is within ``reach`` of the
+    # pushed ego box's centre (a conservative pre-filter: reach exceeds both half diagonals).
+    offsets = np.asarray(TTC_OFFSETS)
+    shifts = heading[:, None, :] * (roll.speed[:, None] * offsets[None, :] * roll.dt)[..., None]  # (n,O,2)
+    centres = corners.mean(axis=1)[:, None, :] + shifts
+    steps = np.arange(n)[:, None] + offsets[None, :]  # (n,O)
+    close = np.linalg.norm(ag.xy[:, steps] - centres[None], axis=-1) < reach[:, None, None]  # (A,n,O)
+    for t in np.flatnonzero((roll.speed >= TTC_STOPPED_SPEED) & close.any(axis=(0, 2))).tolist():
+        for o, off in enumerate(TTC_OFFSETS):
+            near = np.flatnonzero(close[:, t, o])
             if len(near) == 0:
                 continue
+            box = corners[t] + heading[t] * roll.speed[t] * off * roll.dt
             polys = shapely.polygons(box_corners(ag.xy[near, t + off], ag.yaw[near, t + off], ag.size[near, 0], ag.size[near, 1]))
             hits = near[shapely.intersects(shapely.Polygon(box), polys)]
             for a in hits.tolist():

@@ -36,34 +36,50 @@ def frame_steps(route, every_s: float) -> list[int]:
     return list(range(route.start_step, last + 1, stride))
 
 
-def score_route_frames(route, planner, world, every_s: float = 2.0, road: RoadGeometry | None = None) -> list[dict]:
-    """[per-frame PDMS record] over ``frame_steps(route, every_s)``. ``planner(sample)`` -> (6,2);
-    the expert planner (``planners.ExpertPlanner``) is asked through ``expert_plan`` on the log."""
-    from causalvad.sim.planners import ExpertPlanner, expert_plan
+def frame_observations(route, world, every_s: float = 2.0) -> list[tuple[int, object]]:
+    """[(sim step, DrivingSample rendered from the log)] of the route's scored frames."""
+    log = route.sim
+    log_s = log.scene.route.project(log.ego.xy)[0]
+    cache: dict = {}
+    return [(k, render_observation(log, log.ego, log.tracks, k, world, route.split, route.name + "-pdms", route.sensor_seed,
+                                   10_000 + n, log_s, cache)) for n, k in enumerate(frame_steps(route, every_s))]
 
+
+def expert_context(route, k: int) -> tuple:
+    """What the expert planner reads at a scored frame: the log's ego and agents at step k."""
+    return route, route.sim.ego, route.sim.tracks, k
+
+
+def score_frame(route, k: int, plan: np.ndarray, road: RoadGeometry) -> dict:
+    """The PDMS record of the plan (6,2) (ego frame of the logged state at sim step k, m)."""
     log = route.sim
     dt = route.dt
     horizon = int(round(HORIZON_S / dt))
-    road = road or RoadGeometry(log.scene.road)
-    log_s = log.scene.route.project(log.ego.xy)[0]
     tr = log.tracks
-    cache: dict = {}
+    e = log.ego
+    state = EgoState(float(e.xy[k, 0]), float(e.xy[k, 1]), float(e.yaw[k]), float(e.speed[k]), float(e.accel[k - 1]),
+                     float(e.yaw_rate[k - 1]))
+    roll = rollout_of(track(plan, state, horizon, dt), dt)
+    span = slice(k, k + horizon + 1)
+    reference = Rollout(e.xy[span], e.yaw[span], e.speed[span], e.accel[span], e.speed[span] * e.yaw_rate[span], dt)
+    ahead = slice(k, k + horizon + 1 + TTC_TAIL_STEPS)
+    agents = Agents(tr.xy[:, ahead], tr.yaw[:, ahead], tr.speed[:, ahead], tr.size, tr.labels)
+    score = pdm_score(roll, agents, road, log.scene.route, reference)
+    return {"time_s": round(k * dt, 2), **{key: score[key] for key in
+            ("pdms", "nc", "dac", "ttc", "ep", "comfort", "progress_m", "reference_progress_m",
+             "collision_time_s", "ttc_time_s", "comfort_bounds")}}
+
+
+def score_route_frames(route, planner, world, every_s: float = 2.0, road: RoadGeometry | None = None) -> list[dict]:
+    """[per-frame PDMS record] over ``frame_steps(route, every_s)``, one planner call per frame
+    (the serial path; ``sim.vector`` batches the same frames). ``planner(sample)`` -> (6,2); the
+    expert planner (``planners.ExpertPlanner``) is asked through ``expert_plan`` on the log."""
+    from causalvad.sim.planners import ExpertPlanner, expert_plan
+
+    road = road or RoadGeometry(route.sim.scene.road)
     frames = []
-    for n, k in enumerate(frame_steps(route, every_s)):
-        sample = render_observation(log, log.ego, tr, k, world, route.split, route.name + "-pdms", route.sensor_seed,
-                                    10_000 + n, log_s, cache)
+    for k, sample in frame_observations(route, world, every_s):
         planner.reset()
-        plan = expert_plan(route, log.ego, tr, k) if isinstance(planner, ExpertPlanner) else planner(sample)
-        e = log.ego
-        state = EgoState(float(e.xy[k, 0]), float(e.xy[k, 1]), float(e.yaw[k]), float(e.speed[k]), float(e.accel[k - 1]),
-                         float(e.yaw_rate[k - 1]))
-        roll = rollout_of(track(plan, state, horizon, dt), dt)
-        span = slice(k, k + horizon + 1)
-        reference = Rollout(e.xy[span], e.yaw[span], e.speed[span], e.accel[span], e.speed[span] * e.yaw_rate[span], dt)
-        ahead = slice(k, k + horizon + 1 + TTC_TAIL_STEPS)
-        agents = Agents(tr.xy[:, ahead], tr.yaw[:, ahead], tr.speed[:, ahead], tr.size, tr.labels)
-        score = pdm_score(roll, agents, road, log.scene.route, reference)
-        frames.append({"time_s": round(k * dt, 2), **{key: score[key] for key in
-                       ("pdms", "nc", "dac", "ttc", "ep", "comfort", "progress_m", "reference_progress_m",
-                        "collision_time_s", "ttc_time_s", "comfort_bounds")}})
+        plan = expert_plan(*expert_context(route, k)) if isinstance(planner, ExpertPlanner) else planner(sample)
+        frames.append(score_frame(route, k, plan, road))
     return frames

@@ -14,6 +14,15 @@ of the sample, m, at 0.5 ... 3.0 s), plus ``reset()`` at each route start.
 
 ``perturb`` ({'factor': x} or {'fixed_mps': v}, ``eval.evaluate.parse_perturb``) applies
 ``eval.robustness.perturb_ego_velocity`` to what a learned planner or a baseline reads.
+
+Batched interface (``sim.vector``): ``planner.plan_batch(queries, size) -> (plans (N,6,2), states)``
+for ``Query`` objects from several routes and PDMS frames. A CPU or GPU forward is not bitwise
+batch-invariant (BLAS picks other kernels for a few rows; vectorised loops finish the last
+elements with scalar code), so a learned planner is evaluated on chunks of *fixed shape*:
+``size`` live slots plus one trailing dummy slot (``size`` > 1). A slot's plan then depends only on
+its own sample, never on its neighbours, its slot or how many routes are in flight, and DRIVE.json
+is the same for every ``--batch``. ``size`` = 1 (the default, ``PLANNER_BATCH``) evaluates each
+sample alone, exactly as ``__call__`` does: the serial path's bytes.
 """
 
 from __future__ import annotations
@@ -21,13 +30,44 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from dataclasses import dataclass
+
 from causalvad.data.batch import collate
+from causalvad.data.sample import DrivingSample
 from causalvad.geometry import FUTURE_STEPS
 from causalvad.world.expert import EgoTrack, simulate_expert
 from causalvad.world.frames import EgoFrame
 from causalvad.world.simulate import _cones
 
 PLANNER_NAMES = ("constant-velocity", "ego-mlp", "expert", "always-brake")
+# Live slots per forward of a learned planner (plus one dummy slot when > 1). 1 by default: on a
+# CPU core the nano model costs about the same per sample at any batch (benchmarks/README.md), so
+# padding would only add work; raise it where a forward is cheap per sample (a GPU, many threads).
+PLANNER_BATCH = 1
+
+
+@dataclass
+class Query:
+    """One planning request. sample: the observation; state: the route's planner state (a
+    temporal model's previous BEV (H*W,D); None at a route start and for a PDMS frame); expert:
+    (route, ego EgoTrack, agent Tracks, sim step) for the privileged expert."""
+
+    sample: DrivingSample
+    state: object = None
+    expert: tuple | None = None
+
+
+def fixed_chunks(queries: list, size: int):
+    """Yield (live queries, padded samples): ``size`` > 1 pads every chunk to ``size`` + 1 samples
+    (the last slot always a dummy: vectorised kernels treat the last elements differently)."""
+    if size < 1:
+        raise ValueError(f"planner batch size {size}: expected >= 1")
+    for start in range(0, len(queries), size):
+        chunk = queries[start:start + size]
+        samples = [q.sample for q in chunk]
+        if size > 1:
+            samples = samples + [samples[0]] * (size + 1 - len(samples))
+        yield chunk, samples
 
 
 class InputsPlanner:
@@ -47,6 +87,19 @@ class InputsPlanner:
         if self.perturb:
             inputs = perturb_ego_velocity(inputs, **self.perturb)
         return self.planner.plan(inputs)[0].detach().cpu().numpy().astype(np.float64)
+
+    @torch.no_grad()
+    def plan_batch(self, queries: list, size: int = PLANNER_BATCH):
+        """-> (plans (N,6,2) float64 ego frame m, [None] * N)."""
+        from causalvad.eval.robustness import perturb_ego_velocity
+
+        out = []
+        for chunk, samples in fixed_chunks(queries, size):
+            inputs = collate(samples).inputs
+            if self.perturb:
+                inputs = perturb_ego_velocity(inputs, **self.perturb)
+            out.append(self.planner.plan(inputs)[:len(chunk)].detach().cpu().numpy().astype(np.float64))
+        return _stack(out), [None] * len(queries)
 
 
 class ModelPlanner:
@@ -72,6 +125,28 @@ class ModelPlanner:
         self.prev_bev = out.bev if self.temporal else None
         return out.plan[0].detach().float().cpu().numpy().astype(np.float64)
 
+    @torch.no_grad()
+    def plan_batch(self, queries: list, size: int = PLANNER_BATCH):
+        """-> (plans (N,6,2) float64 ego frame m, states: the BEV (H*W,D) per query for a
+        temporal model, else None). A query whose state is None starts a scene (as ``reset``)."""
+        from causalvad.eval.robustness import perturb_ego_velocity
+
+        out, states = [], []
+        for chunk, samples in fixed_chunks(queries, size):
+            starts = [q.state is None for q in chunk] + [True] * (len(samples) - len(chunk))
+            inputs = collate(samples, scene_start=starts).inputs.to(self.device)
+            if self.perturb:
+                inputs = perturb_ego_velocity(inputs, **self.perturb)
+            prev = None
+            if self.temporal and not all(starts):
+                known = next(q.state for q in chunk if q.state is not None)
+                prev = torch.stack([known.new_zeros(known.shape) if st else q.state
+                                    for q, st in zip(chunk + [chunk[0]] * (len(samples) - len(chunk)), starts)])
+            res = self.model(inputs, prev_bev=prev)
+            out.append(res.plan[:len(chunk)].detach().float().cpu().numpy().astype(np.float64))
+            states += [res.bev[i] if self.temporal else None for i in range(len(chunk))]
+        return _stack(out), states
+
 
 class AlwaysBrake:
     def reset(self):
@@ -79,6 +154,9 @@ class AlwaysBrake:
 
     def __call__(self, sample) -> np.ndarray:
         return np.zeros((FUTURE_STEPS, 2))
+
+    def plan_batch(self, queries: list, size: int = PLANNER_BATCH):
+        return np.zeros((len(queries), FUTURE_STEPS, 2)), [None] * len(queries)
 
 
 class ExpertPlanner:
@@ -92,6 +170,14 @@ class ExpertPlanner:
 
     def __call__(self, sample=None) -> np.ndarray:
         return expert_plan(self.env.route, self.env.ego, self.env.tracks, self.env.step_index)
+
+    def plan_batch(self, queries: list, size: int = PLANNER_BATCH):
+        """Each query's ``expert`` (route, ego, tracks, step) -> its plan (one at a time)."""
+        return _stack([expert_plan(*q.expert)[None] for q in queries]), [None] * len(queries)
+
+
+def _stack(parts: list) -> np.ndarray:
+    return np.concatenate(parts).astype(np.float64) if parts else np.zeros((0, FUTURE_STEPS, 2))
 
 
 def expert_plan(route, ego: EgoTrack, tracks, step: int) -> np.ndarray:
@@ -110,8 +196,11 @@ def expert_plan(route, ego: EgoTrack, tracks, step: int) -> np.ndarray:
     return frame.points(drive.xy[1 + per * np.arange(1, FUTURE_STEPS + 1)])
 
 
-def make_planner(spec: str, data_dir, env, perturb: dict | None = None, device: str = "cpu", seed: int = 0):
-    """(callable planner, record of what was loaded) for ``--checkpoint spec``."""
+def make_planner(spec: str, data_dir, env=None, perturb: dict | None = None, device: str = "cpu", seed: int = 0,
+                 cache_dir=None):
+    """(callable planner, record of what was loaded) for ``--checkpoint spec``. ``env``: the env
+    the expert's ``__call__`` reads (its ``plan_batch`` reads each query instead); ``cache_dir``:
+    where ego-mlp caches its weights when ``data_dir`` is read-only."""
     from causalvad.eval.baselines import ConstantVelocity
     from causalvad.eval.evaluate import ego_mlp_for
 
@@ -125,7 +214,7 @@ def make_planner(spec: str, data_dir, env, perturb: dict | None = None, device: 
     if spec == "ego-mlp":
         if data_dir is None:
             raise ValueError("--checkpoint ego-mlp needs --data (it trains on the world's train split)")
-        return InputsPlanner(ego_mlp_for(data_dir, seed=seed), perturb), {"baseline": spec, "seed": seed}
+        return InputsPlanner(ego_mlp_for(data_dir, seed=seed, cache_dir=cache_dir), perturb), {"baseline": spec, "seed": seed}
     from causalvad.audit.planners import load_planner
 
     loaded = load_planner(spec, data_dir, device=device, seed=seed)  # final checkpoint; refuses best.pt

@@ -1,0 +1,135 @@
+"""Batched closed loop (``sim.vector``): the same DRIVE.json whatever the number of routes in
+flight, worker processes, and the serial path's bytes with ``planner_batch=1``."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from causalvad.world.config import world_preset
+
+ROUTES = 3
+
+
+@pytest.fixture(scope="module")
+def world():
+    return dataclasses.replace(world_preset("smoke"), sensors=("raster",))
+
+
+def _bytes(result: dict, drop=("planner_batch",)) -> str:
+    return json.dumps({k: v for k, v in result.items() if k not in drop}, sort_keys=True)
+
+
+@pytest.fixture(scope="module")
+def model_planner():
+    from causalvad.model import VAD, model_preset
+    from causalvad.model.config import with_changes
+    from causalvad.sim.planners import ModelPlanner
+
+    torch.manual_seed(0)
+    return ModelPlanner(VAD(with_changes(model_preset("smoke"), bev_encoder="raster")).eval())
+
+
+def test_serial_path_is_the_legacy_loop(world):
+    """planner_batch=1 with routes in flight = drive_route + score_route_frames, route by route."""
+    from causalvad.sim.drive import _round, drive_route, run_drive
+    from causalvad.sim.env import DrivingEnv
+    from causalvad.sim.pdms import aggregate_pdms
+    from causalvad.sim.pdms_frames import score_route_frames
+    from causalvad.sim.planners import make_planner
+    from causalvad.sim.routes import draw_route
+
+    env = DrivingEnv(world, "val")
+    planner, _ = make_planner("constant-velocity", None, env)
+    legacy = []
+    for i in range(2):
+        route = draw_route(world, "val", i)
+        rec = drive_route(env, planner, route)
+        rec["pdms"] = aggregate_pdms(score_route_frames(route, planner, world, road=env.road))
+        legacy.append(rec)
+    batched = run_drive(world, "val", "constant-velocity", routes=2, batch=2)
+    assert json.dumps(_round(legacy), sort_keys=True) == json.dumps(batched["routes"], sort_keys=True)
+
+
+@pytest.mark.parametrize("spec", ["constant-velocity", "always-brake"])
+def test_batch_invariant_planners_give_the_same_bytes(world, spec):
+    from causalvad.sim.drive import run_drive
+
+    serial = run_drive(world, "val", spec, routes=ROUTES, batch=1, planner_batch=1)
+    batched = run_drive(world, "val", spec, routes=ROUTES, batch=3, planner_batch=8)
+    assert _bytes(serial) == _bytes(batched)
+
+
+def test_learned_planner_same_json_for_every_batch(world, model_planner):
+    """A learned planner's forward is not bitwise batch-invariant; with a fixed planner_batch the
+    routes in flight do not matter (here 1 and 3, short routes)."""
+    from causalvad.sim.drive import run_drive
+
+    one = run_drive(world, "val", model_planner, routes=ROUTES, duration_s=8.0, batch=1, planner_batch=4)
+    three = run_drive(world, "val", model_planner, routes=ROUTES, duration_s=8.0, batch=3, planner_batch=4)
+    assert _bytes(one, drop=()) == _bytes(three, drop=()) and one["planner_batch"] == 4
+
+
+def test_plan_batch_slot_and_neighbour_independent(world, model_planner):
+    from causalvad.sim.env import DrivingEnv
+    from causalvad.sim.planners import Query
+    from causalvad.sim.routes import draw_route
+
+    env = DrivingEnv(world, "val")
+    samples = []
+    for i in range(5):
+        env.reset(options={"route_object": draw_route(world, "val", i, 8.0)})
+        samples.append(env.sample)
+    queries = [Query(s) for s in samples]
+    plans, states = model_planner.plan_batch(queries, 3)
+    shuffled, _ = model_planner.plan_batch([queries[i] for i in (4, 2, 0, 3, 1)], 3)
+    assert plans.shape == (5, 6, 2) and states == [None] * 5
+    assert np.array_equal(shuffled, plans[[4, 2, 0, 3, 1]])
+    single = np.stack([model_planner.plan_batch([q], 3)[0][0] for q in queries])
+    assert np.array_equal(single, plans)
+    alone, _ = model_planner.plan_batch(queries[:1], 1)
+    assert np.array_equal(alone[0], model_planner(samples[0]))  # size 1 = __call__
+
+
+def test_inertia_same_for_every_batch(world):
+    from causalvad.sim.inertia import run_inertia
+
+    one = run_inertia(world, "constant-velocity", routes=3, batch=1)
+    many = run_inertia(world, "constant-velocity", routes=3, batch=3)
+    assert json.dumps(one, sort_keys=True) == json.dumps(many, sort_keys=True)
+
+
+def test_pdms_many_matches_the_drive(world):
+    """PDMS alone on the same routes' key frames = the drive's PDMS; a perturbation changes it."""
+    from causalvad.sim.drive import run_drive
+    from causalvad.sim.pdms import aggregate_pdms
+    from causalvad.sim.planners import make_planner
+    from causalvad.sim.routes import draw_route
+    from causalvad.sim.vector import pdms_many
+
+    drive = run_drive(world, "val", "constant-velocity", routes=ROUTES)
+    planner, _ = make_planner("constant-velocity", None)
+    routes = [draw_route(world, "val", i) for i in range(ROUTES)]
+    frames = pdms_many(world, "val", planner, routes, {"none": None, "x0": {"factor": 0.0}}, batch=2)
+    assert aggregate_pdms(frames["none"]) == pytest.approx(drive["pdms"], abs=1e-6)
+    assert aggregate_pdms(frames["x0"])["ep"] < aggregate_pdms(frames["none"])["ep"]
+    assert planner.perturb is None
+
+
+@pytest.mark.slow
+def test_workers_give_the_same_bytes(world):
+    from causalvad.sim.drive import run_drive
+
+    assert _bytes(run_drive(world, "val", "constant-velocity", routes=2, workers=2)) == \
+        _bytes(run_drive(world, "val", "constant-velocity", routes=2))
+
+
+def test_bad_batch_settings(world):
+    from causalvad.sim.drive import run_drive
+
+    with pytest.raises(ValueError, match="batch 0"):
+        run_drive(world, "val", "constant-velocity", routes=1, batch=0)
+    with pytest.raises(ValueError, match="workers"):
+        run_drive(world, "val", "constant-velocity", routes=1, workers=0)
