@@ -59,16 +59,29 @@ def parse_context_noise(spec: str | None) -> dict | None:
     return {"target": key.strip(), "magnitude": magnitude}
 
 
-def ego_mlp_for(data_dir, seed: int = 0, progress: bool = False):
-    """The ego-status MLP trained on ``data_dir``'s train split, cached beside the store."""
+def ego_mlp_for(data_dir, seed: int = 0, progress: bool = False, cache_dir=None):
+    """The ego-status MLP trained on ``data_dir``'s train split, cached beside the store
+    (``DATA/baselines``) or, where the store is read-only, in ``cache_dir/baselines``."""
+    import os
+
     from causalvad.eval.baselines import load_ego_mlp, save_ego_mlp, train_ego_mlp
 
-    path = Path(data_dir) / "baselines" / f"ego-mlp-seed{seed}.pt"
-    if path.exists():
-        return load_ego_mlp(path)
+    name = f"ego-mlp-seed{seed}.pt"
+    places = [Path(data_dir) / "baselines"] + ([Path(cache_dir) / "baselines"] if cache_dir is not None else [])
+    for folder in places:
+        if (folder / name).exists():
+            return load_ego_mlp(folder / name)
     model = train_ego_mlp(open_store(data_dir, "train"), seed=seed)
-    save_ego_mlp(model, path)
-    return model
+    for folder in places:
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            if os.access(folder, os.W_OK):
+                save_ego_mlp(model, folder / name)
+                return model
+        except OSError:
+            continue
+    raise OSError(f"ego-mlp cache: cannot write {name} in {' or '.join(str(f) for f in places)} "
+                  "(a read-only store: pass an output folder as cache_dir)")
 
 
 def baseline_predictions(name: str, data_dir, store, limit: int = 0, perturb: dict | None = None, seed: int = 0) -> dict:

@@ -1,0 +1,100 @@
+"""The closed-loop and zero-shot tables of reproduce (``eval.closed_loop_tables``) on the smoke world."""
+
+import dataclasses
+import json
+
+import pytest
+
+from causalvad.eval import closed_loop_tables as clt
+from causalvad.world.config import world_preset
+
+
+@pytest.fixture(scope="module")
+def world_dir(tmp_path_factory):
+    from causalvad.world.generate import generate_world
+
+    root = tmp_path_factory.mktemp("clt") / "world"
+    generate_world(root, dataclasses.replace(world_preset("smoke"), sensors=("raster",), num_train=20), splits=["train"],
+                   progress=False, workers=1)
+    return root
+
+
+@pytest.fixture(scope="module")
+def tables(world_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp("clt-out")
+    planners = {"Constant velocity": [(0, "constant-velocity"), (1, "constant-velocity")], "Always brake": [(0, "always-brake")]}
+    return out, planners, clt.closed_loop_tables(out, world_dir, planners, routes=2, seeds=2, progress=False, inertia_routes=2)
+
+
+def test_cells_mean_and_std():
+    assert clt._cell([1.0, 3.0]) == {"mean": 2.0, "std": pytest.approx(2 ** 0.5), "n": 2}
+    assert clt._cell([0.5, None]) == {"mean": 0.5, "std": 0.0, "n": 1}
+    assert clt._cell([None]) == {"mean": None, "std": None, "n": 0}
+    assert clt._f({"mean": 0.5, "std": 0.1, "n": 2}, 1, 100.0) == "50.0 ± 10.0"
+    assert clt._f({"mean": None, "std": None, "n": 0}, 2) == "–"
+
+
+def test_slug_and_shift():
+    assert clt.slug("CausalVAD (oracle)") == "causalvad-oracle"
+    with pytest.raises(ValueError, match="empty file name"):
+        clt.slug("()")
+    w = clt.shifted_world(world_preset("smoke"))
+    assert w.ego_inertia == 0.0 and w.raster_noise == 0.06 and w.num_train == world_preset("smoke").num_train
+    with pytest.raises(ValueError, match="road_width"):
+        clt.shifted_world(world_preset("smoke"), {"road_width": 4.0})
+
+
+def test_tables_cached_per_planner_and_seed(tables):
+    out, _, t = tables
+    files = sorted(p.name for p in (out / "drive").iterdir())
+    assert files == ["always-brake-s0.json", "constant-velocity-s0.json"]  # a seedless spec is driven once
+    cached = json.loads((out / "drive" / "constant-velocity-s0.json").read_text())
+    assert cached["routes"] == 2 and set(cached["zero_shot"]) == set(clt.PERTURBATIONS)
+    cv, brake = t["closed_loop"]["Constant velocity"], t["closed_loop"]["Always brake"]
+    assert cv["driving_score"]["n"] == 1 and cv["driving_score"]["std"] == 0.0
+    assert brake["route_completion"]["mean"] < 0.05 and brake["inertia_start_rate"]["mean"] == 0.0
+    assert set(t["zero_shot"]["Always brake"]) == {"none"}
+    # x0: constant velocity reads speed 0 and stands still, so it makes less progress
+    assert t["zero_shot"]["Constant velocity"]["×0"]["ep"]["mean"] < t["zero_shot"]["Constant velocity"]["none"]["ep"]["mean"]
+
+
+def test_tables_resume_without_driving(tables, world_dir, monkeypatch):
+    out, planners, t = tables
+
+    def refuse(*a, **k):
+        raise AssertionError("drove again although the cache holds the result")
+
+    monkeypatch.setattr(clt, "drive_planner", refuse)
+    again = clt.closed_loop_tables(out, world_dir, planners, routes=2, seeds=2, progress=False, inertia_routes=2)
+    assert json.dumps(again, sort_keys=True) == json.dumps(t, sort_keys=True)
+
+
+def test_lines(tables):
+    lines = clt.closed_loop_lines(tables[2])
+    text = "\n".join(lines)
+    assert "| Constant velocity |" in text and "## Zero-shot" in text and "ego_inertia=0.0" in text
+    brake_row = next(line for line in lines if line.startswith("| Always brake |") and "n/a" in line)
+    assert brake_row.count("n/a") == len(clt.PERTURBATIONS) - 1
+
+
+def test_bad_planners(world_dir, tmp_path):
+    with pytest.raises(ValueError, match="no \\(seed, spec\\)"):
+        clt.closed_loop_tables(tmp_path, world_dir, {"X": []}, routes=1, seeds=1, progress=False)
+    with pytest.raises(ValueError, match="routes=0"):
+        clt.closed_loop_tables(tmp_path, world_dir, {"X": [(0, "expert")]}, routes=0, seeds=1, progress=False)
+
+
+def test_ego_mlp_cache_falls_back_to_the_output(world_dir, tmp_path, monkeypatch):
+    """A read-only world store: the ego-mlp weights go to cache_dir/baselines (then are reused)."""
+    import os
+    from pathlib import Path
+
+    from causalvad.eval.evaluate import ego_mlp_for
+
+    real = os.access
+    monkeypatch.setattr(os, "access", lambda p, mode, *a, **k: False if Path(p).is_relative_to(world_dir) else real(p, mode, *a, **k))
+    ego_mlp_for(world_dir, seed=3, cache_dir=tmp_path)
+    assert (tmp_path / "baselines" / "ego-mlp-seed3.pt").is_file()
+    assert not (world_dir / "baselines" / "ego-mlp-seed3.pt").exists()
+    with pytest.raises(OSError, match="read-only store"):
+        ego_mlp_for(world_dir, seed=4)
