@@ -130,3 +130,14 @@ def test_audit_table_testbed_and_verdicts(smoke_run):
         assert title in report
     assert (out / "figures" / "audit.png").stat().st_size > 0
     assert (out / "audit" / "Oracle-s0.json").exists() and (out / "audit" / "Expert-s0.json").exists()
+
+
+@pytest.mark.slow
+def test_closed_loop_adds_its_tables(smoke_run, tmp_path):
+    out, _ = _own_copy(smoke_run, tmp_path)
+    report = reproduce("smoke", out, closed_loop=True, progress=False)
+    tables = json.loads((out / "tables.json").read_text())
+    assert tables["meta"]["closed_loop"] is True and "closed_loop" in tables
+    assert (out / "drive").is_dir() and any((out / "drive").glob("*.json"))
+    text = report.read_text()
+    assert "## Closed loop" in text and "## Zero-shot" in text

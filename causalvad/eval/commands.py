@@ -44,7 +44,9 @@ def add_eval_commands(sub) -> None:
     p.add_argument("--preset", choices=("smoke", "nano"), default="nano")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--seeds", type=int, default=1, help="train N seeds of each model and report mean +- std")
-    p.add_argument("--full", action="store_true", help="also the ablations: PDM/IDM, dictionary sizes, clustering algorithms")
+    p.add_argument("--full", action="store_true", help="also the ablations (PDM/IDM, dictionary sizes, clustering algorithms), "
+                                                       "the heuristic de-confounders and the closed loop at 100 routes")
+    p.add_argument("--closed-loop", action="store_true", help="also the closed-loop and zero-shot tables (20 routes; --full: 100)")
     p.add_argument("--data", default=None, help="reuse this world store instead of generating OUT/world")
     p.add_argument("--quiet", action="store_true")
     p.add_argument("overrides", nargs="*", help="run config overrides applied to every model, e.g. train.epochs=2")
@@ -81,7 +83,7 @@ def _cmd_evaluate(args) -> int:
 def _cmd_reproduce(args) -> int:
     from causalvad.eval.reproduce import reproduce
 
-    report = reproduce(args.preset, args.out, seeds=args.seeds, full=args.full, data_dir=args.data,
+    report = reproduce(args.preset, args.out, seeds=args.seeds, full=args.full, closed_loop=args.closed_loop, data_dir=args.data,
                        overrides=args.overrides, progress=not args.quiet)
     print(f"wrote {report}")
     return 0

@@ -97,6 +97,10 @@ def write_report(out: Path, tables: dict, stds: dict, meta: dict, figures: dict)
                        ("ablation_clustering", "Ablation: clustering algorithm")):
         if key in tables:
             lines += ["", f"## {title} (split: val)", "", *_planning_rows(tables[key], stds[key], seeds)]
+    if "closed_loop" in tables:
+        from causalvad.eval.closed_loop_tables import closed_loop_lines
+
+        lines += ["", *closed_loop_lines(tables["closed_loop"])]
     from causalvad.eval.audit_report import audit_lines
 
     lines += ["", *audit_lines(tables)]

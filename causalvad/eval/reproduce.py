@@ -31,6 +31,7 @@ DEFAULT_DICTIONARY = ((10, 3, 6), "kmeans++")
 ABLATION_MODES = {"PDM only": "pdm", "IDM only": "idm", "PDM + IDM": "both"}
 ABLATION_SIZES = ((5, 2, 3), (10, 3, 6), (20, 5, 10))
 ABLATION_ALGORITHMS = ("kmeans", "kmedoids", "kmeans++")
+CLOSED_LOOP_ROUTES = {"smoke": {False: 2, True: 3}, "nano": {False: 20, True: 100}}  # routes per planner: {full: routes}
 
 
 def _log(msg: str, progress: bool) -> None:
@@ -149,7 +150,8 @@ def _split_std(table: dict) -> tuple[dict, dict]:
     return table, None
 
 
-def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=None, overrides=(), progress: bool = True) -> Path:
+def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=None, overrides=(), progress: bool = True,
+              closed_loop: bool = False) -> Path:
     from causalvad.world.config import world_preset
     from causalvad.world.generate import generate_world
 
@@ -228,11 +230,20 @@ def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=Non
 
     _log("the causal audit: paired interventions, event metrics, reliance", progress)
     audit = _audit_tables(out, world, oracle_world, preset, {**runs, **control}, seeds, progress)
+    if closed_loop or full:
+        # not in the default demo yet: 20 routes x every planner costs more than its time budget leaves
+        from causalvad.eval.closed_loop_tables import closed_loop_tables
+
+        _log("closed loop: DS/SR, PDMS, inertia and the zero-shot PDMS of every planner", progress)
+        planners = {m: [(s, str(src)) for s, src in srcs] for m, srcs in sources.items()}
+        audit["closed_loop"] = closed_loop_tables(out, world, {**planners, "Expert": [(0, "expert")]},
+                                                  routes=CLOSED_LOOP_ROUTES[preset][full], seeds=seeds, progress=progress)
 
     means, stds = _split_std(tables)
     meta = {"preset": preset, "seeds": seeds, "protocol": "stp3", "collision": "grid", "eval_split": "val",
             "machine": f"{platform.machine()}, {torch.get_num_threads()} threads", "torch": torch.__version__,
-            "wall_seconds": time.perf_counter() - started, "full": full, "checkpoint": "last.pt (final)"}
+            "wall_seconds": time.perf_counter() - started, "full": full, "closed_loop": closed_loop or full,
+            "checkpoint": "last.pt (final)"}
     atomic_write_text(out / "tables.json", json.dumps({**means, **audit, "std": stds, "meta": meta}, indent=1))
     from causalvad.eval.report import write_figures, write_report
 
