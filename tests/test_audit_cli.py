@@ -96,3 +96,23 @@ def test_bad_paths_are_named(world_run_pairs, tmp_path, capsys):
     assert main([*base, "--checkpoint", "expert", "--splits", "val", "cf_nowhere"]) == 1
     assert "no split 'cf_nowhere'" in capsys.readouterr().err
     assert not (tmp_path / "a.json").exists()
+
+
+def test_audit_compare_prints_the_differences_testbed_and_verdicts(world_run_pairs, tmp_path, capsys):
+    world, run, pairs = world_run_pairs
+    expert = _audit(tmp_path, "expert", "expert", world, pairs)
+    vad = _audit(tmp_path, "vad", run / "last.pt", world, pairs)
+    capsys.readouterr()
+    out = tmp_path / "cmp.json"
+    assert main(["audit-compare", "--reference", "VAD", "--control", "Oracle", "--planner", f"VAD={vad},{vad}",
+                 "--planner", f"Oracle={expert}", "--bootstrap", "200", "--out", str(out), "--figure", str(tmp_path / "cmp.png")]) == 0
+    printed = capsys.readouterr().out
+    assert "pairs/crosswalk_paint/spurious_sensitivity" in printed and "not judged" in printed
+    result = json.loads(out.read_text())
+    assert result["comparison"]["seeds"] == {"VAD": 2, "Oracle": 1} and result["testbed"]["control"] == "Oracle"
+    assert "verdicts" not in result  # no CausalVAD among the planners
+    assert (tmp_path / "cmp.png").read_bytes()[:4] == b"\x89PNG"
+    assert main(["audit-compare", "--reference", "X", "--planner", f"VAD={vad}"]) == 1
+    assert "--reference 'X' is not among the planners" in capsys.readouterr().err
+    assert main(["audit-compare", "--reference", "VAD", "--planner", f"VAD={tmp_path / 'missing.json'}"]) == 1
+    assert "missing.json does not exist" in capsys.readouterr().err

@@ -23,7 +23,7 @@ def store_dir(tmp_path_factory):
 
 @pytest.mark.parametrize("command", ["generate", "world-stats", "show", "train", "predict", "build-dictionary",
                                      "profile", "evaluate", "reproduce", "export-nuscenes", "convert-nuscenes",
-                                     "interventions", "audit"])
+                                     "interventions", "audit", "audit-compare"])
 def test_every_command_explains_itself(command, capsys):
     with pytest.raises(SystemExit) as done:
         main([command, "--help"])

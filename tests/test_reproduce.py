@@ -81,6 +81,12 @@ def test_full_adds_the_three_ablations(smoke_run, tmp_path):
     main = tables["main"]["CausalVAD"]
     assert tables["ablation_modules"]["PDM + IDM"] == {"L2": main["L2"], "collision": main["collision"]}
     assert (out / "runs" / "ablation-pdm-k10-3-6-kmeans++-s0" / "summary.json").exists()
+    # --full: the heuristic de-confounders are trained, audited and compared; the closed loop and highway-env run
+    assert {"VAD, no ego status", "VAD, ego dropout 0.5"} <= set(tables["audit"]["planners"])
+    assert "ego_status: none" in (out / "runs" / "ego-none-s0" / "config.yaml").read_text()
+    assert "ego_dropout: 0.5" in (out / "runs" / "ego-dropout-s0" / "config.yaml").read_text()
+    assert "closed_loop" in tables and tables["meta"]["closed_loop"] is True
+    assert "markdown" in tables["highway"] and "intersection-v1" in tables["highway"]["markdown"]
 
 
 @pytest.mark.slow

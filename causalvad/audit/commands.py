@@ -32,6 +32,10 @@ def add_audit_commands(sub) -> None:
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(handler=_cmd_audit)
 
+    from causalvad.audit.compare_command import add_compare_command
+
+    add_compare_command(sub)
+
 
 def _num(x, digits: int = 3) -> str:
     return "n/a" if x is None or x != x else f"{x:.{digits}f}"

@@ -101,6 +101,12 @@ def write_report(out: Path, tables: dict, stds: dict, meta: dict, figures: dict)
         from causalvad.eval.closed_loop_tables import closed_loop_lines
 
         lines += ["", *closed_loop_lines(tables["closed_loop"])]
+    highway = tables.get("highway") or {}
+    if "markdown" in highway:
+        lines += ["", f"## Zero-shot in highway-env ({highway['episodes']} episode(s) per environment; ego velocity perturbed)", "",
+                  highway["markdown"]]
+    elif "skipped" in highway:
+        lines += ["", f"## Zero-shot in highway-env: not run ({highway['skipped']})"]
     from causalvad.eval.audit_report import audit_lines
 
     lines += ["", *audit_lines(tables)]

@@ -31,6 +31,7 @@ DEFAULT_DICTIONARY = ((10, 3, 6), "kmeans++")
 ABLATION_MODES = {"PDM only": "pdm", "IDM only": "idm", "PDM + IDM": "both"}
 ABLATION_SIZES = ((5, 2, 3), (10, 3, 6), (20, 5, 10))
 ABLATION_ALGORITHMS = ("kmeans", "kmedoids", "kmeans++")
+HIGHWAY_EPISODES = {"smoke": (1, ("intersection-v1",)), "nano": (10, ("intersection-v1", "roundabout-v0", "merge-v0", "highway-v0"))}
 CLOSED_LOOP_ROUTES = {"smoke": {False: 2, True: 3}, "nano": {False: 20, True: 100}}  # routes per planner: {full: routes}
 
 
@@ -238,6 +239,8 @@ def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=Non
         planners = {m: [(s, str(src)) for s, src in srcs] for m, srcs in sources.items()}
         audit["closed_loop"] = closed_loop_tables(out, world, {**planners, "Expert": [(0, "expert")]},
                                                   routes=CLOSED_LOOP_ROUTES[preset][full], seeds=seeds, progress=progress)
+    if full:
+        audit["highway"] = _highway_stage(out, world, preset, sources, progress)
 
     means, stds = _split_std(tables)
     meta = {"preset": preset, "seeds": seeds, "protocol": "stp3", "collision": "grid", "eval_split": "val",
@@ -269,6 +272,21 @@ def _audit_tables(out: Path, world: Path, oracle_world: Path, preset: str, runs:
     comparison = compare_audits(audits, reference="VAD")
     return {"audit": comparison, "testbed": testbed_bites(comparison, control=controls.ORACLE),
             "verdicts": claim_verdicts(comparison), "world_compare": compare_world_stats(world, oracle_world)}
+
+
+def _highway_stage(out: Path, world: Path, preset: str, sources: dict, progress: bool) -> dict:
+    """The zero-shot table in highway-env (``--full``; the [highway] extra), cached in OUT/highway."""
+    path = out / "highway" / "HIGHWAY.json"
+    if path.exists():
+        return json.loads(path.read_text())
+    try:
+        from causalvad.sim.highway.table import highway_table
+    except ImportError as e:
+        return {"skipped": f"highway-env is not installed (the [highway] extra): {e}"}
+    episodes, envs = HIGHWAY_EPISODES[preset]
+    planners = {m: [(s, str(src)) for s, src in srcs] for m, srcs in sources.items()}
+    _log(f"zero-shot in highway-env: {episodes} episode(s) in each of {', '.join(envs)}", progress)
+    return highway_table({**planners, "IDM/MOBIL (highway-env)": [(0, "expert")]}, episodes, path, data_dir=world, envs=envs)
 
 
 def _upstream_cell(results: list[dict]) -> dict:
