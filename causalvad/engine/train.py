@@ -112,8 +112,6 @@ def train(cfg: RunConfig, data_dir, out_dir, resume: bool = False, dictionary_pa
 
     from causalvad.model.vad import vad_loss
 
-    if not 0.0 <= cfg.train.ego_dropout <= 1.0:
-        raise ValueError(f"train.ego_dropout is {cfg.train.ego_dropout!r}; expected a probability in [0, 1]")
     check_train_config(cfg.train)
     info = init_distributed(cfg.train.device)
     out_dir = Path(out_dir)
