@@ -273,12 +273,12 @@ def main(argv=None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
-    from causalvad.engine.train import NonFiniteLossError
+    from causalvad.engine.train import NonFiniteLossError, PeerLostError
 
     handler = COMMANDS.get(args.command) or getattr(args, "handler", None)
     try:
         return handler(args)
-    except (ValueError, OSError, KeyError, NonFiniteLossError) as e:
+    except (ValueError, OSError, KeyError, NonFiniteLossError, PeerLostError) as e:
         # Errors the library raises for bad input already name the file and field.
         print(f"causalvad {args.command}: error: {e}", file=sys.stderr)
         return 1

@@ -149,3 +149,117 @@ def test_unreadable_run_config_is_named(tmp_path):
     bad.write_text("- a list\n")
     with pytest.raises(ConfigError, match="expected a mapping"):
         load_run_config(bad)
+
+
+@pytest.mark.slow
+def test_torchrun_rank_that_dies_stops_the_run_and_resume_finishes_it(store_dir, tmp_path):
+    """Rank 1 exits at step 5 (the fault-injection hook); the other rank must not hang, the command
+    must fail, and --resume must continue from last.pt (step 4) to the end."""
+    import time
+
+    from causalvad.engine.train import FAULT_KILL_ENV
+
+    run = tmp_path / "ddp"
+    base = {k: v for k, v in os.environ.items() if k != FAULT_KILL_ENV}
+    env = {**base, "OMP_NUM_THREADS": "1", "CAUSALVAD_DIST_TIMEOUT_S": "60"}
+    # the agent polls its workers every 1 s: rank 0 (blocked in a collective) sees the reset first
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", "--monitor-interval", "1",
+           "-m", "causalvad", "train", "--data", str(store_dir), "--out", str(run), "--preset", "smoke", "--quiet",
+           "train.max_steps=6", "train.batch_size=2", "train.threads=1", "train.checkpoint_every_steps=2"]
+    started = time.monotonic()
+    died = subprocess.run(cmd, capture_output=True, text=True, env={**env, FAULT_KILL_ENV: "1:5"}, timeout=240)
+    elapsed = time.monotonic() - started
+    assert died.returncode != 0, died.stderr[-3000:]
+    assert elapsed < 180, f"the surviving rank took {elapsed:.0f} s to stop"
+    assert "rank 1 exits at step 5" in died.stderr
+    assert "failed (exitcode: 13) local_rank: 1" in died.stderr, died.stderr[-3000:]  # torchrun names the dead rank
+    # the survivor's own error: no traceback, where it stopped and how to go on
+    assert ("causalvad train: error: rank 0 of 2 stopped at step 5: " in died.stderr
+            and f"rerun the same command with --resume to continue from {run / 'last.pt'} (step 4)" in died.stderr), died.stderr[-3000:]
+    assert "[rank0]: Traceback" not in died.stderr
+    assert not (run / "summary.json").exists()
+    assert load_checkpoint(run / "last.pt")["step"] == 4
+
+    resumed = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, env=env, timeout=240)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["steps"] == 6 and summary["world_size"] == 2
+    a, b = summary["replica_checksums"]
+    assert a == b
+    steps = [json.loads(line)["step"] for line in (run / "log.jsonl").read_text().splitlines()]
+    assert steps == sorted(steps) and steps[-1] == 6
+
+
+@pytest.fixture(scope="module")
+def trained_model(store_dir, tmp_path_factory):
+    run = tmp_path_factory.mktemp("predict_run") / "run"
+    train(_cfg(2), store_dir, run, progress=False)
+    model, _, _ = load_trained(run)
+    return model
+
+
+def test_predict_does_not_depend_on_the_batch_size_and_plan_is_the_forward(store_dir, trained_model):
+    from causalvad.data.batch import collate
+    from causalvad.data.store import open_store
+
+    val = open_store(store_dir, "val")
+    one = predict(trained_model, val, batch_size=1, progress=False)
+    three = predict(trained_model, val, batch_size=3, progress=False)  # batches of 3 and 1
+    assert list(one["token"]) == list(three["token"]) == [s.token for s in val]
+    for name in ("plan", "plan_all", "det_boxes", "motion_trajs", "ego_query"):
+        assert one[name].shape == three[name].shape, name
+        assert float(abs(one[name] - three[name]).max()) <= 1e-5, name
+    with torch.no_grad():
+        direct = trained_model(collate([val[i] for i in range(len(val))]).inputs).plan.numpy()
+    assert direct.shape == (4, 6, 2)
+    assert float(abs(one["plan"] - direct).max()) <= 1e-5
+    assert float(abs(one["plan"]).max()) > 0  # a real plan, not zeros on both sides
+
+
+def test_temporal_predict_carries_the_bev_within_a_scene_and_resets_it_at_a_scene_start(tmp_path, trained_model):
+    """A temporal model (the camera encoder's contract) runs one frame at a time; frame k of a scene
+    gets frame k-1's BEV, a scene's first frame gets None. Two scenes of 3 and 2 frames."""
+    from causalvad.data.store import open_store
+
+    root = tmp_path / "store"
+    writer = StoreWriter(root, "val", {"test": True}, num_shards=1)
+    writer.write_shard(0, [make_sample(i, scene="A" if i < 3 else "B") for i in range(5)])
+    writer.finish()
+
+    class Recording(torch.nn.Module):
+        temporal = True
+
+        def __init__(self, inner):
+            super().__init__()
+            self.inner, self.calls = inner, []
+
+        def forward(self, inputs, prev_bev=None):
+            outputs = self.inner(inputs)
+            outputs.bev = outputs.bev + 100.0 * (len(self.calls) + 1)  # a BEV unique to this call
+            self.calls.append((len(inputs.command), prev_bev, outputs.bev.clone()))
+            return outputs
+
+    recorder = Recording(trained_model)
+    preds = predict(recorder, open_store(root, "val"), batch_size=4, progress=False)
+    assert len(preds["plan"]) == 5
+    assert [size for size, _, _ in recorder.calls] == [1, 1, 1, 1, 1]
+    received = [prev for _, prev, _ in recorder.calls]
+    produced = [bev for _, _, bev in recorder.calls]
+    assert received[0] is None and received[3] is None  # scene starts: A's frame 0, B's frame 0
+    for k in (1, 2, 4):
+        assert received[k] is not None and torch.equal(received[k], produced[k - 1]), k
+
+
+def test_distributed_timeout_is_bounded_and_named(monkeypatch):
+    import datetime
+
+    from causalvad.engine.train import dist_timeout
+
+    monkeypatch.delenv("CAUSALVAD_DIST_TIMEOUT_S", raising=False)
+    assert dist_timeout() == datetime.timedelta(seconds=300)
+    monkeypatch.setenv("CAUSALVAD_DIST_TIMEOUT_S", "45.5")
+    assert dist_timeout() == datetime.timedelta(seconds=45.5)
+    for bad in ("0", "-3", "nan", "inf", "soon"):
+        monkeypatch.setenv("CAUSALVAD_DIST_TIMEOUT_S", bad)
+        with pytest.raises(ValueError, match=f"CAUSALVAD_DIST_TIMEOUT_S='{bad}': expected a positive number of seconds"):
+            dist_timeout()

@@ -180,3 +180,26 @@ def test_copy_resizes_images_and_scales_intrinsics(exported, tmp_path):
     assert counts["samples"] == len(world) and small.manifest["num_shards"] == 2
     assert small[0].images.shape == (6, 3, 4, 8)
     np.testing.assert_allclose(small[0].intrinsics, world[0].intrinsics * np.array([[0.5], [0.5], [1.0]]), atol=1e-12)
+
+
+def test_a_missing_camera_jpeg_is_found_at_convert_time(exported, tmp_path):
+    """images='lazy' stores only paths: a deleted JPEG must stop the conversion (naming the file,
+    its sample and camera) before any shard or image index is written."""
+    import shutil
+
+    world, root, _ = exported
+    copy = tmp_path / "nusc"
+    shutil.copytree(root / "nusc", copy)
+    table = json.loads((copy / "v1.0-mini" / "sample_data.json").read_text())
+    victim = next(sd for sd in table if sd["is_key_frame"] and sd["filename"].startswith("samples/CAM_BACK/"))
+    (copy / victim["filename"]).unlink()
+    out = tmp_path / "lazy"
+    with pytest.raises(FileNotFoundError, match=r"1 camera JPEG\(s\) .* missing, first: .*" + victim["filename"].split("/")[-1]
+                       + r" \(scene .*, sample " + victim["sample_token"] + r", CAM_BACK\)"):
+        convert_nuscenes(copy, "v1.0-mini", out, split="export", progress=False, images="lazy")
+    assert not (out / "export" / "images.json").exists()
+    assert not (out / "export").exists() or not any((out / "export").glob("*.npz"))
+    # images='copy' reads every JPEG anyway; the same tree with the file back converts
+    shutil.copyfile(root / "nusc" / victim["filename"], copy / victim["filename"])
+    counts = convert_nuscenes(copy, "v1.0-mini", out, split="export", progress=False, images="lazy")
+    assert counts["samples"] == len(world)

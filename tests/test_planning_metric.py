@@ -193,3 +193,63 @@ def test_ego_box_centre_is_half_a_metre_ahead():
     behind = eval_sample("behind", ego_future=gt, boxes=[[0, -3.7, 0, 2.0, 4.0, 1.5, np.pi / 2]], labels=[0])
     per = planning_per_frame(np.concatenate([plan, plan]), [ahead, behind])
     assert per.collision[0].all() and not per.collision[1].any()
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_non_finite_plans_are_refused(bad):
+    plans = np.stack([straight(4.0), straight(4.0)])
+    plans[1, 3, 0] = bad
+    with pytest.raises(ValueError, match="plans hold NaN or inf"):
+        planning_metrics(plans, [eval_sample("a"), eval_sample("b")])
+
+
+def test_no_valid_frame_gives_nan_means_and_counts_the_skipped():
+    mask = np.array([True, True, True, True, True, False])
+    samples = [eval_sample(f"p{i}", ego_future=straight(4.0), ego_future_mask=mask) for i in range(2)]
+    m = planning_metrics(np.stack([straight(4.0)] * 2), samples)
+    assert m["num_frames"] == 0 and m["num_frames_skipped"] == 2 and m["gt_collision_steps"] == 0
+    for metric in ("L2", "collision"):
+        for h in ("1s", "2s", "3s", "avg"):
+            assert np.isnan(m[metric][h]), (metric, h)
+
+
+def test_cells_beyond_the_grid_never_collide_but_polygons_do():
+    # Ego stands at y = 60 for 6 steps, a car sits on it: every cell lies beyond +-50 m, so the
+    # grid test finds nothing; the polygon test has no grid and finds all 6 steps.
+    gt = straight(4.0, x=-20.0)
+    plan = np.repeat([[0.0, 60.0]], 6, axis=0)
+    car = eval_sample("far", ego_future=gt, boxes=[[0.0, 60.5, 0, 2.0, 4.0, 1.5, np.pi / 2]], labels=[0])
+    assert not planning_per_frame(plan[None], [car], collision="grid").collision.any()
+    assert planning_per_frame(plan[None], [car], collision="polygon").collision.all()
+
+
+def test_the_grid_edge_cell_still_counts():
+    # Ego at y = 48.5: its box spans y in [46.958, 51.042], cell centres 47.25 ... 49.75 (the
+    # last row of the grid: -50 + 199.5 * 0.5). A car over y in [49.6, 53.6] covers the centre
+    # 49.75: a collision. A car over [50.0, 54.0] covers only centres 50.25 ... beyond the grid: none.
+    gt = straight(4.0, x=-20.0)
+    plan = np.repeat([[0.0, 48.5]], 6, axis=0)
+    edge = eval_sample("edge", ego_future=gt, boxes=[[0.0, 51.6, 0, 2.0, 4.0, 1.5, np.pi / 2]], labels=[0])
+    beyond = eval_sample("beyond", ego_future=gt, boxes=[[0.0, 52.0, 0, 2.0, 4.0, 1.5, np.pi / 2]], labels=[0])
+    per = planning_per_frame(np.stack([plan, plan]), [edge, beyond], collision="grid")
+    assert per.collision[0].all() and not per.collision[1].any()
+
+
+def test_touching_counts_as_collision():
+    # An ego box 4 m x 2 m (exact in binary) standing at the origin, centre 0.5 m ahead: y in
+    # [-1.5, 2.5]. Polygon: a car over y in [2.5, 6.5] touches its front edge -> collision; one
+    # over [2.51, 6.51] does not. Grid: the ego covers cell centres up to y = 2.25; a car over
+    # [2.25, 6.25] has that centre on its boundary (included) -> collision; [2.26, 6.26] does not.
+    gt = straight(4.0, x=-20.0)
+    plan = np.zeros((1, 6, 2))
+    cfg = dict(ego_length=4.0, ego_width=2.0, ego_center_offset=0.5)
+
+    def car_from(y0):
+        return eval_sample(f"y{y0}", ego_future=gt, boxes=[[0.0, y0 + 2.0, 0, 2.0, 4.0, 1.5, np.pi / 2]], labels=[0])
+
+    poly = PlanningMetricConfig(collision="polygon", **cfg)
+    per = planning_per_frame(np.concatenate([plan, plan]), [car_from(2.5), car_from(2.51)], config=poly)
+    assert per.collision[0].all() and not per.collision[1].any()
+    grid = PlanningMetricConfig(collision="grid", **cfg)
+    per = planning_per_frame(np.concatenate([plan, plan]), [car_from(2.25), car_from(2.26)], config=grid)
+    assert per.collision[0].all() and not per.collision[1].any()

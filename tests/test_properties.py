@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from causalvad.config import ConfigError, apply_overrides, load_yaml, run_preset
@@ -165,3 +165,105 @@ def test_load_predictions_is_a_result_or_a_named_error(n_tokens, plan_shape, fil
     valid_shape = plan_shape == (n_tokens, 6, 2)
     assert with_plan and valid_shape and (fill == 0.0 or n_tokens == 0)
     assert preds["plan"].shape == (n_tokens, 6, 2)
+
+
+# ---- the store reader on corrupted bytes: a StoreError naming the file, or the exact samples --
+
+def _store_bytes():
+    """A two-shard split written once: {file name: bytes} of its shards and manifest, the samples."""
+    import dataclasses
+
+    from sample_factory import make_sample
+
+    from causalvad.data.store import StoreWriter
+
+    with tempfile.TemporaryDirectory() as tmp:
+        # a constant raster keeps the shards small (a few kB), so flips often land in zip headers
+        samples = [dataclasses.replace(make_sample(i, n_boxes=2, n_map=1, scene=f"s{i // 2}"),
+                                       raster=np.full((3, 100, 100), 0.25, np.float32)) for i in range(4)]
+        writer = StoreWriter(tmp, "train", {"test": True}, num_shards=2)
+        writer.write_shard(0, samples[:2])
+        writer.write_shard(1, samples[2:])
+        writer.finish()
+        files = {p.name: p.read_bytes() for p in sorted((Path(tmp) / "train").iterdir())}
+    return files, samples
+
+
+STORE_FILES, STORE_SAMPLES = _store_bytes()
+SHARD = "shard-00000.npz"
+
+
+def _same_samples(a, b) -> bool:
+    import dataclasses
+
+    for x, y in zip(a, b, strict=True):
+        for f in dataclasses.fields(x):
+            u, v = getattr(x, f.name), getattr(y, f.name)
+            if isinstance(u, np.ndarray) or isinstance(v, np.ndarray):
+                if u is None or v is None or u.dtype != v.dtype or not np.array_equal(u, v, equal_nan=True):
+                    return False
+            elif u != v:
+                return False
+    return True
+
+
+def _read_all(files: dict, verify: bool):
+    from causalvad.data.store import Store
+
+    with tempfile.TemporaryDirectory() as tmp:
+        split = Path(tmp) / "train"
+        split.mkdir()
+        for name, data in files.items():
+            (split / name).write_bytes(data)
+        return list(Store(tmp, "train", verify=verify)), split.name
+
+
+def _flips(size: int):
+    # flips anywhere, and more of them in the zip headers at both ends of the file
+    position = st.one_of(st.integers(0, 120), st.integers(max(0, size - 400), size - 1), st.integers(0, size - 1))
+    return st.lists(st.tuples(position, st.integers(1, 255)), min_size=1, max_size=4)
+
+
+@FAST
+@given(_flips(len(STORE_FILES[SHARD])), st.booleans())
+def test_flipped_shard_bytes_give_a_store_error_or_the_exact_samples(flips, verify):
+    from causalvad.data.store import StoreError
+
+    data = bytearray(STORE_FILES[SHARD])
+    for position, mask in flips:
+        data[position] ^= mask
+    changed = bytes(data) != STORE_FILES[SHARD]
+    try:
+        samples, _ = _read_all({**STORE_FILES, SHARD: bytes(data)}, verify)
+    except StoreError as e:
+        assert changed and SHARD in str(e)
+        return
+    assert not (verify and changed), "verify=True let an altered shard through"
+    assert _same_samples(samples, STORE_SAMPLES)
+
+
+@FAST
+@given(st.integers(0, len(STORE_FILES[SHARD]) - 1), st.binary(max_size=64))
+def test_truncated_or_extended_shards_are_named(keep, tail):
+    from causalvad.data.store import StoreError
+
+    data = STORE_FILES[SHARD][:keep] + tail
+    assume(len(data) != len(STORE_FILES[SHARD]))  # same length is a flip (the test above)
+    with pytest.raises(StoreError, match=rf"{SHARD} is truncated or altered: {len(data)} bytes"):
+        _read_all({**STORE_FILES, SHARD: data}, verify=False)
+
+
+@FAST
+@given(_flips(len(STORE_FILES["manifest.json"])))
+def test_flipped_manifest_bytes_give_a_store_error_or_the_exact_samples(flips):
+    from causalvad.data.store import StoreError
+
+    data = bytearray(STORE_FILES["manifest.json"])
+    for position, mask in flips:
+        data[position] ^= mask
+    try:
+        samples, _ = _read_all({**STORE_FILES, "manifest.json": bytes(data)}, verify=True)
+    except StoreError as e:
+        assert "manifest.json" in str(e) or "shard" in str(e), str(e)
+        return
+    assert _same_samples(samples, STORE_SAMPLES)

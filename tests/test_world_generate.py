@@ -180,19 +180,29 @@ def test_bad_input_gives_clear_errors(tmp_path):
         generate_world(tmp_path / "x", apply_overrides(cfg, ["num_val=0"]), splits=["val"], progress=False)
     with pytest.raises(ConfigError, match="co_occurrence"):
         generate_world(tmp_path / "x", apply_overrides(cfg, ["co_occurrence=-0.1"]), splits=["train"], progress=False)
+
+
+def test_a_file_in_place_of_the_store_folder_is_named(tmp_path):
+    """The root-proof unwritable case: no permission bit stops root, a file in the way does."""
     blocker = tmp_path / "a_file"
     blocker.write_text("not a folder")
-    with pytest.raises(StoreError, match="cannot create store folder"):
-        generate_world(blocker / "store", cfg, splits=["train"], progress=False)
-    if os.geteuid() != 0:  # root writes through permissions; the case above covers it there
-        locked = tmp_path / "locked"
-        locked.mkdir()
-        locked.chmod(0o500)
-        try:
-            with pytest.raises(StoreError, match="locked"):
-                generate_world(locked / "store", cfg, splits=["train"], progress=False)
-        finally:
-            locked.chmod(0o700)
+    with pytest.raises(StoreError, match=r"cannot create store folder .*a_file"):
+        generate_world(blocker / "store", _tiny(), splits=["train"], progress=False)
+    assert blocker.read_text() == "not a folder"
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes through permission bits; "
+                    "test_a_file_in_place_of_the_store_folder_is_named covers the case there")
+def test_unwritable_store_folder_is_named(tmp_path):
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o500)
+    try:
+        with pytest.raises(StoreError, match="locked"):
+            generate_world(locked / "store", _tiny(), splits=["train"], progress=False)
+    finally:
+        locked.chmod(0o700)
+    assert list(locked.iterdir()) == []
 
 
 def test_world_stats_table(smoke_store):
@@ -234,3 +244,64 @@ def test_every_context_key_is_documented(smoke_store):
     keys = set().union(*(s.context.keys() for split in SPLITS for s in open_store(root, split)))
     missing = [k for k in sorted(keys) if k not in doc]
     assert not missing, missing
+
+
+def test_world_stats_arithmetic_on_a_hand_made_store(tmp_path):
+    """Four frames in two scenes (A: f0 f1, B: f2 f3) with hand-set commands, contexts, futures and
+    labels; every expected number below is counted by hand from this table."""
+    import dataclasses
+
+    from sample_factory import make_sample
+
+    from causalvad.data.store import StoreWriter
+
+    contexts = [
+        {"intersection": True, "decelerating": True, "maneuver": "straight", "road_type": "intersection",
+         "crosswalk": True, "pedestrian": True, "lead_braking": True, "speed_change": 2.0,
+         "scene_crosswalk": True, "scene_pedestrians": True, "scene_lead_braking": True, "scene_cones": True},
+        {"intersection": False, "decelerating": False, "maneuver": "straight", "road_type": "straight",
+         "crosswalk": True, "speed_change": -1.0, "speed": 5.0, "min_future_speed": 3.5},
+        {"intersection": True, "decelerating": True, "maneuver": "left", "road_type": "straight",
+         "cones": True, "barriers": True, "speed_change": 0.5, "scene_barriers": True},
+        {"intersection": False, "decelerating": True, "maneuver": "right", "road_type": "straight",
+         "cones": True, "speed_change": 0.0},
+    ]
+    commands = [2, 2, 1, 0]                                     # straight, straight, left, right
+    last_points = [(0.0, 12.0), (3.0, 16.0), (0.0, 12.0), (0.0, 6.0)]  # 3 s ahead; ego_status vy = 4
+    labels = [[0, 0, 1], [0], [8, 8], [0, 9]]                   # car x4, truck, pedestrian x2, cone
+    samples = []
+    for i in range(4):
+        base = make_sample(i, n_boxes=len(labels[i]), speed=4.0, scene="A" if i < 2 else "B")
+        future = np.outer(np.arange(1, 7) / 6, last_points[i])
+        samples.append(dataclasses.replace(base, command=commands[i], context=contexts[i], ego_future=future,
+                                           labels=np.array(labels[i], dtype=np.int64)))
+    writer = StoreWriter(tmp_path, "train", {"test": True}, num_shards=2)
+    writer.write_shard(0, samples[:2])
+    writer.write_shard(1, samples[2:])
+    writer.finish()
+
+    s = world_stats(tmp_path)["train"]
+    expected = {
+        "samples": 4, "scenes": 2, "straight": 0.5, "left": 0.25, "right": 0.25,
+        "p_decel_given_intersection": 1.0,            # f0, f2 both decelerate
+        "p_decel_given_no_intersection": 0.5,         # f1 no, f3 yes
+        "p_decel_straight_given_intersection": 1.0,   # straight route and command: f0
+        "p_decel_straight_given_no_intersection": 0.0,  # f1
+        "p_brake_event_given_intersection": 0.5,      # f0 of f0, f2
+        "p_brake_event_given_no_intersection": 0.0,
+        "p_ped_given_crosswalk": 0.5, "p_ped_given_no_crosswalk": 0.0,  # crosswalk at f0, f1; ped at f0
+        "scene_p_ped_given_crosswalk": 1.0, "scene_p_ped_given_no_crosswalk": 0.0,  # scenes read at f0, f2
+        "p_cones_given_barriers": 1.0, "p_cones_given_no_barriers": 1 / 3,  # cones at f2, f3; barriers f2
+        "scene_p_cones_given_barriers": 0.0, "scene_p_cones_given_no_barriers": 1.0,
+        "lead_braking_rate": 0.25, "cut_in_rate": 0.0, "decel_rate": 0.75,
+        "mean_abs_speed_change": (2.0 + 1.0 + 0.5 + 0.0) / 4,
+        "p_speed_change_midblock": 1.0,               # only f1 is midblock; 5.0 - 3.5 > 1 m/s
+        "cv_error_3s": (0.0 + 5.0 + 0.0 + 6.0) / 4,   # |(3,16) - (0,12)| = 5, |(0,6) - (0,12)| = 6
+        "intersection_rate": 0.5, "crosswalk_rate": 0.5, "pedestrian_rate": 0.25, "barriers_rate": 0.25,
+        "cones_rate": 0.5, "scene_junction_rate": 0.5, "scene_brake_event_rate": 0.5,
+        "scene_p_brake_event_given_junction": 1.0, "scene_p_brake_event_given_no_junction": 0.0,
+        "boxes_per_frame": 2.0, "boxes_car": 1.0, "boxes_truck": 0.25, "boxes_pedestrian": 0.5,
+        "boxes_traffic_cone": 0.25, "boxes_bus": 0.0,
+    }
+    for key, value in expected.items():
+        assert s[key] == pytest.approx(value, abs=1e-12), key

@@ -132,6 +132,8 @@ def convert_nuscenes(dataroot, version: str, out_dir, split: str = "train", prog
     if not usable:
         raise NuScenesDataError(f"convert_nuscenes: none of the {len(scenes)} scenes of split {split!r} has CAN bus data "
                                 f"in {Path(dataroot) / 'can_bus'}; download the CAN bus expansion from https://www.nuscenes.org/download")
+    if cfg.images == "lazy":
+        _check_images_exist(nusc, usable, Path(dataroot))
     chunks = [usable[i:i + cfg.scenes_per_shard] for i in range(0, len(usable), cfg.scenes_per_shard)]
     meta = {"source": "nuscenes", "dataroot": str(Path(dataroot).resolve()), "version": version, "split": split,
             "convert_config": to_dict(cfg), "skipped_scenes_without_can_bus": skipped}
@@ -200,6 +202,27 @@ def _scene_image_paths(nusc, scene):
         sample = nusc.get("sample", token)
         yield token, [_image_path(nusc, sample["data"][ch]) for ch in CAMERAS]
         token = sample["next"]
+
+
+def _check_images_exist(nusc, scenes, dataroot: Path) -> None:
+    """images='lazy' stores paths only: a missing camera JPEG is refused here, before anything is
+    written, rather than when a model first reads the frame."""
+    missing, first = 0, []
+    for scene in scenes:
+        token = scene["first_sample_token"]
+        while token:
+            sample = nusc.get("sample", token)
+            for channel in CAMERAS:
+                if channel in sample["data"] and not Path(_image_path(nusc, sample["data"][channel])).is_file():
+                    missing += 1
+                    if len(first) < 3:
+                        filename = nusc.get("sample_data", sample["data"][channel])["filename"]
+                        first.append(f"{dataroot / filename} (scene {scene['name']}, sample {token}, {channel})")
+            token = sample["next"]
+    if missing:
+        raise NuScenesDataError(f"convert_nuscenes: {missing} camera JPEG(s) named in sample_data.json are missing, "
+                                f"first: {'; '.join(first)}; download the camera key frames (the 'samples' folder) "
+                                "into the dataroot, or drop the scenes that lack them")
 
 
 def _lidar_to_global(nusc, sample) -> np.ndarray:

@@ -22,6 +22,7 @@ import io
 import json
 import os
 import zipfile
+import zlib
 from collections import OrderedDict
 from collections.abc import Sequence
 from pathlib import Path
@@ -118,8 +119,10 @@ def _read_manifest(split_dir: Path) -> dict:
         manifest = json.loads(path.read_text())
     except FileNotFoundError:
         raise StoreError(f"{path} does not exist: {split_dir} is not a store split (run `causalvad generate`)") from None
-    except json.JSONDecodeError as e:
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise StoreError(f"{path} is not valid JSON ({e}); regenerate the split") from None
+    if not isinstance(manifest, dict):
+        raise StoreError(f"{path} holds a JSON {type(manifest).__name__}, expected an object; regenerate the split")
     if manifest.get("format") != FORMAT:
         raise StoreError(f"{path}: field 'format' is {manifest.get('format')!r}, expected {FORMAT!r}")
     return manifest
@@ -208,6 +211,33 @@ class StoreWriter:
         return manifest
 
 
+def _check_complete_manifest(manifest: dict, path: Path) -> None:
+    """The fields a reader relies on, with their types: a damaged manifest is named, field by field."""
+    def bad(field, value, expected):
+        raise StoreError(f"{path}: field {field!r} is {value!r}, expected {expected}; the manifest was edited or damaged: "
+                         "regenerate the split")
+
+    def is_count(value):
+        return isinstance(value, int) and not isinstance(value, bool) and value >= 0
+
+    if not is_count(manifest.get("num_shards")):
+        bad("num_shards", manifest.get("num_shards"), "a count of shards")
+    shards = manifest.get("shards")
+    if not isinstance(shards, dict):
+        bad("shards", shards, "an object of shard entries")
+    for key, entry in shards.items():
+        if not isinstance(entry, dict):
+            bad(f"shards.{key}", entry, "an object with file, bytes, sha256 and num_samples")
+        file = entry.get("file")
+        if not isinstance(file, str) or Path(file).name != file or not file:
+            bad(f"shards.{key}.file", file, "a file name inside the split folder")
+        for field in ("bytes", "num_samples"):
+            if not is_count(entry.get(field)):
+                bad(f"shards.{key}.{field}", entry.get(field), "a non-negative integer")
+        if not isinstance(entry.get("sha256"), str):
+            bad(f"shards.{key}.sha256", entry.get("sha256"), "a hex digest")
+
+
 class Store(Sequence):
     """A read-only split: ``len(store)``, ``store[i] -> DrivingSample``, iteration in order.
 
@@ -225,6 +255,7 @@ class Store(Sequence):
         self.manifest = _read_manifest(split_dir)
         if not self.manifest.get("complete"):
             raise StoreError(f"{split_dir}/manifest.json: the split is incomplete (generation was interrupted); rerun the same generate command to resume")
+        _check_complete_manifest(self.manifest, split_dir / "manifest.json")
         self._files = []
         counts = []
         for index in range(self.manifest["num_shards"]):
@@ -263,8 +294,10 @@ class Store(Sequence):
         try:
             with np.load(path, allow_pickle=False) as npz:
                 samples = _unpack({k: npz[k] for k in npz.files})
-        except (zipfile.BadZipFile, ValueError, KeyError, OSError, IndexError, TypeError, EOFError) as e:
-            raise StoreError(f"shard {path} cannot be read: {e}") from None
+        except (zipfile.BadZipFile, zlib.error, NotImplementedError, RuntimeError, ValueError, KeyError, OSError,
+                IndexError, TypeError, EOFError) as e:
+            # damaged bytes surface as any of these (a zip header, the deflate stream, the .npy header)
+            raise StoreError(f"shard {path} cannot be read ({type(e).__name__}: {e}); regenerate the split") from None
         if len(samples) != self._counts[shard]:
             raise StoreError(f"shard {path} holds {len(samples)} samples but {path.parent}/manifest.json says "
                              f"{self._counts[shard]} (field 'shards.{shard}.num_samples'); the manifest was edited or damaged: "

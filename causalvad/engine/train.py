@@ -8,6 +8,7 @@ what an uninterrupted run would have done.
 from __future__ import annotations
 
 import dataclasses
+import datetime
 import json
 import math
 import os
@@ -37,6 +38,10 @@ class NonFiniteLossError(RuntimeError):
     pass
 
 
+class PeerLostError(RuntimeError):
+    """Under torchrun, a collective failed: another rank died or hung (or this one broke)."""
+
+
 @dataclass
 class DistInfo:
     rank: int = 0
@@ -48,14 +53,61 @@ class DistInfo:
         return self.rank == 0
 
 
+#: How long one collective (DDP's gradient all-reduce, the final all-gather) may wait for a peer
+#: before this process stops with an error instead of hanging (torch's own default is 30 min for
+#: gloo and may be unbounded for nccl). Override in seconds with CAUSALVAD_DIST_TIMEOUT_S.
+DIST_TIMEOUT_S = 300.0
+
+#: Fault-injection hook, for the test suite only: "RANK:STEP" makes that torchrun rank exit
+#: (status 13, no cleanup, as a killed process) right after its optimiser update of step STEP
+#: (counted from 1). Read once when training starts; unset, nothing is installed in the loop.
+FAULT_KILL_ENV = "CAUSALVAD_FAULT_KILL_RANK_AT_STEP"
+
+
+def dist_timeout() -> datetime.timedelta:
+    raw = os.environ.get("CAUSALVAD_DIST_TIMEOUT_S")
+    if raw is None:
+        return datetime.timedelta(seconds=DIST_TIMEOUT_S)
+    try:
+        seconds = float(raw)
+    except ValueError:
+        seconds = math.nan
+    if not (math.isfinite(seconds) and seconds > 0):
+        raise ValueError(f"CAUSALVAD_DIST_TIMEOUT_S={raw!r}: expected a positive number of seconds")
+    return datetime.timedelta(seconds=seconds)
+
+
+def _install_fault_hook(optimizer, rank: int, first_step: int) -> None:
+    """Test-only fault injection (see FAULT_KILL_ENV); does nothing when the variable is unset."""
+    raw = os.environ.get(FAULT_KILL_ENV)
+    if not raw:
+        return
+    try:
+        kill_rank, kill_step = (int(part) for part in raw.split(":"))
+    except ValueError:
+        raise ValueError(f"{FAULT_KILL_ENV}={raw!r}: expected RANK:STEP, two integers") from None
+    if rank != kill_rank:
+        return
+    done = [first_step]
+
+    def hook(*_):
+        done[0] += 1
+        if done[0] == kill_step:
+            print(f"{FAULT_KILL_ENV}: rank {rank} exits at step {kill_step} (fault injection)", file=sys.stderr, flush=True)
+            os._exit(13)
+
+    optimizer.register_step_post_hook(hook)
+
+
 def init_distributed(device_pref: str) -> DistInfo:
-    """torchrun sets WORLD_SIZE/RANK/LOCAL_RANK; gloo on CPU, nccl on GPU."""
+    """torchrun sets WORLD_SIZE/RANK/LOCAL_RANK; gloo on CPU, nccl on GPU. Collectives wait at most
+    ``dist_timeout()`` for a peer that died or hung, then raise instead of waiting forever."""
     use_cuda = device_pref == "cuda" or (device_pref == "auto" and torch.cuda.is_available())
     world_size = int(os.environ.get("WORLD_SIZE", "1"))
     if world_size > 1:
         local_rank = int(os.environ.get("LOCAL_RANK", "0"))
         if not dist.is_initialized():
-            dist.init_process_group(backend="nccl" if use_cuda else "gloo")
+            dist.init_process_group(backend="nccl" if use_cuda else "gloo", timeout=dist_timeout())
         device = torch.device("cuda", local_rank) if use_cuda else torch.device("cpu")
         if use_cuda:
             torch.cuda.set_device(device)
@@ -147,6 +199,7 @@ def train(cfg: RunConfig, data_dir, out_dir, resume: bool = False, dictionary_pa
         torch.set_rng_state(state["rng"])
         if info.is_main and not asked_resume:
             print(f"{out_dir} holds this run, interrupted at step {step}: resuming it", file=sys.stderr)
+    _install_fault_hook(optimizer, info.rank, step)
     if info.is_main:
         out_dir.mkdir(parents=True, exist_ok=True)
         remove_stale_temps(out_dir)
@@ -164,6 +217,8 @@ def train(cfg: RunConfig, data_dir, out_dir, resume: bool = False, dictionary_pa
         except ImportError:
             tb = None
 
+    saved = {"step": step if resume else None}
+
     def checkpoint(name: str) -> None:
         if info.is_main:
             if not all(torch.isfinite(p).all() for p in model.parameters()):
@@ -173,6 +228,8 @@ def train(cfg: RunConfig, data_dir, out_dir, resume: bool = False, dictionary_pa
                 "epoch": step // steps_per_epoch, "config": to_dict(cfg), "rng": torch.get_rng_state(),
                 "best_val": best_val, "dictionary": dictionary_record,
             })
+        if name == "last.pt":
+            saved["step"] = step  # what a PeerLostError tells the user --resume continues from
 
     bar = tqdm(total=total_steps, initial=step, desc="train", disable=not (progress and info.is_main), dynamic_ncols=True)
     log_file = open(out_dir / "log.jsonl", "a") if info.is_main else None
@@ -236,6 +293,14 @@ def train(cfg: RunConfig, data_dir, out_dir, resume: bool = False, dictionary_pa
                         best_val = val["val/plan_l2"]
                         checkpoint("best.pt")
             checkpoint("last.pt")
+    except RuntimeError as e:
+        if info.world_size == 1 or isinstance(e, NonFiniteLossError):
+            raise
+        first_line = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        where = f"{last_path} (step {saved['step']})" if saved["step"] is not None else "the start (no checkpoint yet)"
+        raise PeerLostError(f"rank {info.rank} of {info.world_size} stopped at step {step}: {first_line}. If another rank "
+                            f"died or hung, its own error above says why; then rerun the same command with --resume "
+                            f"to continue from {where}") from e
     finally:
         bar.close()
         if log_file is not None:
