@@ -230,31 +230,31 @@ def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=Non
         tables.update(_ablations(base_cfg, world, out, evaluator, runs, seeds, progress))
 
     _log("the causal audit: paired interventions, event metrics, reliance", progress)
-    audit = _audit_tables(out, world, oracle_world, preset, {**runs, **control}, seeds, progress)
+    extra = _audit_tables(out, world, oracle_world, preset, {**runs, **control}, seeds, progress)
+    specs = {m: [(s, str(src)) for s, src in srcs] for m, srcs in sources.items()}  # what drive --checkpoint takes
     if closed_loop or full:
         # not in the default demo yet: 20 routes x every planner costs more than its time budget leaves
         from causalvad.eval.closed_loop_tables import closed_loop_tables
 
         _log("closed loop: DS/SR, PDMS, inertia and the zero-shot PDMS of every planner", progress)
-        planners = {m: [(s, str(src)) for s, src in srcs] for m, srcs in sources.items()}
-        audit["closed_loop"] = closed_loop_tables(out, world, {**planners, "Expert": [(0, "expert")]},
+        extra["closed_loop"] = closed_loop_tables(out, world, {**specs, "Expert": [(0, "expert")]},
                                                   routes=CLOSED_LOOP_ROUTES[preset][full], seeds=seeds, progress=progress)
     if full:
-        audit["highway"] = _highway_stage(out, world, preset, sources, progress)
+        extra["highway"] = _highway_stage(out, world, preset, specs, progress)
 
     means, stds = _split_std(tables)
     meta = {"preset": preset, "seeds": seeds, "protocol": "stp3", "collision": "grid", "eval_split": "val",
             "machine": f"{platform.machine()}, {torch.get_num_threads()} threads", "torch": torch.__version__,
             "wall_seconds": time.perf_counter() - started, "full": full, "closed_loop": closed_loop or full,
             "checkpoint": "last.pt (final)"}
-    atomic_write_text(out / "tables.json", json.dumps({**means, **audit, "std": stds, "meta": meta}, indent=1))
+    atomic_write_text(out / "tables.json", json.dumps({**means, **extra, "std": stds, "meta": meta}, indent=1))
     from causalvad.eval.report import write_figures, write_report
 
     figures = write_figures(out, world, runs, progress=progress)
     from causalvad.audit.figure import audit_figure
 
-    figures["Causal audit: each planner against VAD, per cause (95 % intervals)"] = audit_figure(audit["audit"], out / "figures" / "audit.png")
-    report = write_report(out, {**means, **audit}, stds, meta, figures)
+    figures["Causal audit: each planner against VAD, per cause (95 % intervals)"] = audit_figure(extra["audit"], out / "figures" / "audit.png")
+    report = write_report(out, {**means, **extra}, stds, meta, figures)
     _log(f"done in {meta['wall_seconds'] / 60:.1f} min", progress)
     return report
 
@@ -274,7 +274,7 @@ def _audit_tables(out: Path, world: Path, oracle_world: Path, preset: str, runs:
             "verdicts": claim_verdicts(comparison), "world_compare": compare_world_stats(world, oracle_world)}
 
 
-def _highway_stage(out: Path, world: Path, preset: str, sources: dict, progress: bool) -> dict:
+def _highway_stage(out: Path, world: Path, preset: str, specs: dict, progress: bool) -> dict:
     """The zero-shot table in highway-env (``--full``; the [highway] extra), cached in OUT/highway."""
     path = out / "highway" / "HIGHWAY.json"
     if path.exists():
@@ -284,9 +284,8 @@ def _highway_stage(out: Path, world: Path, preset: str, sources: dict, progress:
     except ImportError as e:
         return {"skipped": f"highway-env is not installed (the [highway] extra): {e}"}
     episodes, envs = HIGHWAY_EPISODES[preset]
-    planners = {m: [(s, str(src)) for s, src in srcs] for m, srcs in sources.items()}
     _log(f"zero-shot in highway-env: {episodes} episode(s) in each of {', '.join(envs)}", progress)
-    return highway_table({**planners, "IDM/MOBIL (highway-env)": [(0, "expert")]}, episodes, path, data_dir=world, envs=envs)
+    return highway_table({**specs, "IDM/MOBIL (highway-env)": [(0, "expert")]}, episodes, path, data_dir=world, envs=envs)
 
 
 def _upstream_cell(results: list[dict]) -> dict:
