@@ -155,14 +155,24 @@ def _parse_value(raw: str):
 def from_dict(cls: type[T], data: dict, base: T | None = None, where: str = "") -> T:
     """Build ``cls`` from a dict, starting from ``base`` (or the defaults); unknown keys are errors."""
     cfg = base if base is not None else cls()
-    names = {f.name for f in dataclasses.fields(cls)}
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    names = set(fields)
     changes = {}
     for key, value in (data or {}).items():
         full = f"{where}.{key}" if where else key
         if key not in names:
             raise ConfigError(f"unknown config key {full!r}; valid keys here: {', '.join(sorted(names))}")
+        if value is None and getattr(cfg, key) is not None and not _optional(fields[key]):
+            raise ConfigError(f"config key {full!r} expects a value like {getattr(cfg, key)!r}, got null "
+                              "(YAML reads ~, null and a bare # as null)")
         changes[key] = _coerce(value, getattr(cfg, key), full)
     return dataclasses.replace(cfg, **changes)
+
+
+def _optional(field: dataclasses.Field) -> bool:
+    """The field may hold None: its annotation says so (``X | None``, ``Optional[X]``, ``Any``)."""
+    annotation = str(field.type)
+    return "None" in annotation or "Optional" in annotation or annotation in ("Any", "typing.Any")
 
 
 def apply_overrides(cfg: T, overrides: typing.Iterable[str]) -> T:

@@ -51,7 +51,7 @@ def test_two_stage_pipeline_from_the_command_line(store_dir, tmp_path, capsys):
     assert "scis.mode=none" in capsys.readouterr().err
     assert main(["train", "--data", str(store_dir), "--out", str(tmp_path / "wide"), *COMMON, "--max-steps", "1",
                  "--scis", "pdm", "--dictionary", str(dictionary), "model.embed_dim=48"]) == 1
-    assert "width" in capsys.readouterr().err.lower()
+    assert "field 'embed_dim' is 32 but the model's embedding width is 48" in capsys.readouterr().err
     metrics = tmp_path / "metrics.json"
     assert main(["evaluate", "--data", str(store_dir), "--split", "val", "--checkpoint", str(causal), "--out", str(metrics), "--quiet"]) == 0
     result = json.loads(metrics.read_text())

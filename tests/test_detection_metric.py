@@ -91,4 +91,6 @@ def test_from_predictions_keeps_the_top_scoring_queries():
     assert detection_metrics_from_predictions(preds, [gt], max_per_frame=1)["mAP"] == 0.0
     direct = detection_metrics(boxes, preds["det_scores"], preds["det_labels"], preds["det_velocities"], [gt])
     assert detection_metrics_from_predictions(preds, [gt], max_per_frame=100)["mAP"] == pytest.approx(direct["mAP"])
-    assert direct["mAP"] > 0
+    # by hand: the devkit interpolates precision linearly from (recall 0, 0) to (1, 1/2), and reads 1/3 at
+    # recall 1; AP = mean over recall 0.11..1.00 of max(0, p - 0.1) / 0.9 = (15.8 + 7/30) / 81 = 481/2430
+    assert direct["mAP"] == pytest.approx(481 / 2430, rel=1e-9)

@@ -1,4 +1,5 @@
 import json
+import math
 import os
 import subprocess
 import sys
@@ -34,7 +35,9 @@ def _cfg(steps=4, **extra):
 
 def test_lr_schedule_warms_up_then_anneals():
     assert lr_factor(0, 100, 10, 1 / 3, 1e-3) == pytest.approx(1 / 3, rel=1e-3)
-    assert lr_factor(10, 100, 10, 1 / 3, 1e-3) < 1.0
+    # past warm-up: cosine at progress 0.1 = 1e-3 + 0.999 * 0.5 * (1 + cos(0.1 pi)) = 0.975552730...
+    assert lr_factor(10, 100, 10, 1 / 3, 1e-3) == pytest.approx(1e-3 + 0.999 * 0.5 * (1 + math.cos(0.1 * math.pi)), rel=1e-12)
+    assert lr_factor(10, 100, 10, 1 / 3, 1e-3) == pytest.approx(0.9755527, abs=1e-7)
     assert lr_factor(100, 100, 10, 1 / 3, 1e-3) == pytest.approx(1e-3)
     assert lr_factor(50, 100, 0, 1 / 3, 1e-3) == pytest.approx(0.5 * (1 + 1e-3), rel=1e-6)
 

@@ -1,8 +1,11 @@
-"""Property tests: the override parser, the CLI's perturbation parsers and the predictions
-validator give a correct result or a clear error (``ConfigError`` / ``ValueError``), never a
-traceback of another kind."""
+"""Property tests: the override parser, the CLI's perturbation parsers, the predictions
+validator, the store reader and the nuScenes converter give a correct result or a clear error
+(``ConfigError`` / ``ValueError`` / ``StoreError`` / ``NuScenesDataError``), never a traceback
+of another kind."""
 
+import atexit
 import math
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -267,3 +270,122 @@ def test_flipped_manifest_bytes_give_a_store_error_or_the_exact_samples(flips):
         assert "manifest.json" in str(e) or "shard" in str(e), str(e)
         return
     assert _same_samples(samples, STORE_SAMPLES)
+
+
+# ---- the nuScenes converter on malformed JSON tables: a NuScenesDataError naming the table file
+# (and the field), or the same samples as the intact export -----------------------------------
+
+NUSC_VERSION = "v1.0-mini"
+# bytes JSON never allows unescaped, inside a string or outside one: inserting any of them breaks the file
+_BAD_BYTES = [b for b in range(32) if b not in (9, 10, 13)]
+
+
+def _nuscenes_export():
+    """A one-scene, four-frame export (made once) and its conversion (the reference samples)."""
+    if not hasattr(_nuscenes_export, "cached"):
+        from test_nuscenes_world import make_world
+
+        from causalvad.data.nuscenes_convert import convert_nuscenes
+        from causalvad.data.nuscenes_export import export_samples
+        from causalvad.data.store import open_store
+
+        root = Path(tempfile.mkdtemp(prefix="nusc-props-"))
+        atexit.register(shutil.rmtree, root, True)
+        export_samples(make_world(scenes=1, frames=4), root / "nusc", version=NUSC_VERSION, split="train", progress=False)
+        convert_nuscenes(root / "nusc", NUSC_VERSION, root / "store", split="export", progress=False)
+        _nuscenes_export.cached = root / "nusc", list(open_store(root / "store", "export"))
+    return _nuscenes_export.cached
+
+
+def _corrupt_and_convert(table: str, change):
+    """Copy the export, rewrite ``<table>.json`` with ``change(bytes) -> bytes``, convert it."""
+    from causalvad.data.nuscenes_convert import convert_nuscenes
+    from causalvad.data.store import open_store
+
+    source, _ = _nuscenes_export()
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp) / "nusc"
+        shutil.copytree(source, root)
+        path = root / NUSC_VERSION / f"{table}.json"
+        path.write_bytes(change(path.read_bytes()))
+        convert_nuscenes(root, NUSC_VERSION, Path(tmp) / "store", split="export", progress=False)
+        return list(open_store(Path(tmp) / "store", "export"))
+
+
+def _table_names():
+    from causalvad.data.nuscenes_convert import TABLE_FIELDS
+
+    return sorted(TABLE_FIELDS)
+
+
+def _retyped(value):
+    return 7 if isinstance(value, str) else "x"  # a number for a string, a string for anything else
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.sampled_from(_table_names()), st.sampled_from(["drop", "retype"]), st.integers(0, 10 ** 6), st.integers(0, 10 ** 6))
+def test_a_record_missing_a_field_or_of_the_wrong_type_is_named(table, how, record_pick, field_pick):
+    import json
+
+    from causalvad.data.nuscenes_convert import TABLE_FIELDS
+    from causalvad.data.nuscenes_layout import NuScenesDataError
+
+    source, reference = _nuscenes_export()
+    records = json.loads((source / NUSC_VERSION / f"{table}.json").read_text())
+    assume(records)
+    i = record_pick % len(records)
+    field = sorted(records[i])[field_pick % len(records[i])]
+
+    def change(data: bytes) -> bytes:
+        rows = json.loads(data)
+        if how == "drop":
+            del rows[i][field]
+        else:
+            rows[i][field] = _retyped(rows[i][field])
+        return json.dumps(rows).encode()
+
+    try:
+        samples = _corrupt_and_convert(table, change)
+    except NuScenesDataError as e:
+        message = str(e)
+        assert f"{table}.json" in message, message
+        assert f"record {i} " in message and repr(field) in message, message
+        return
+    # only a field neither the devkit nor the converter reads may change without an error
+    assert field not in TABLE_FIELDS[table], (table, how, field)
+    assert _same_samples(samples, reference)
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.sampled_from(_table_names()), st.sampled_from(["truncate", "junk", "not a list", "not records"]),
+       st.floats(0.0, 1.0), st.lists(st.integers(0, 255), max_size=6), st.sampled_from(_BAD_BYTES))
+def test_a_truncated_or_junked_table_is_named(table, how, where, junk, bad):
+    from causalvad.data.nuscenes_layout import NuScenesDataError
+
+    def change(data: bytes) -> bytes:
+        at = int(where * (len(data.rstrip()) - 1))  # strictly inside the JSON text
+        if how == "truncate":
+            return data[:at]
+        if how == "junk":  # at least one byte no JSON text may hold there, and any others
+            return data[:at] + bytes(junk[:3]) + bytes([bad]) + bytes(junk[3:]) + data[at:]
+        if how == "not a list":
+            return b'{"records": ' + data + b"}"
+        return b"[" + data + b"]"  # a list of one list, not of records
+
+    with pytest.raises(NuScenesDataError) as info:
+        _corrupt_and_convert(table, change)
+    message = str(info.value)
+    assert f"{table}.json" in message, message
+    if how in ("truncate", "junk"):
+        assert "not valid JSON" in message or "not UTF-8" in message, message
+    elif how == "not a list":
+        assert "expected a JSON list of records, got dict" in message, message
+    else:
+        assert "record 0 is list; expected a JSON object" in message, message
+
+
+@pytest.mark.parametrize("raw", ["#", "~", "null", " #x"])
+def test_null_is_refused_for_a_field_that_needs_a_value(raw):
+    # found by hypothesis: YAML reads these as null, and train.lr=None trained nothing sensible
+    with pytest.raises(ConfigError, match=r"'train\.lr' expects a value like 0\.0002, got null"):
+        apply_overrides(run_preset("smoke"), [f"train.lr={raw}"])
