@@ -7,11 +7,11 @@ from test_eval_helpers import eval_sample
 from torch import nn
 
 from causalvad.data.batch import collate
+from causalvad.eval.evaluate import parse_context_noise, parse_perturb
 from causalvad.eval.robustness import (
     ContextNoise,
     EgoVelocityPerturbation,
     context_noise,
-    parse_perturbation,
     perturb_ego_velocity,
 )
 from causalvad.model.sites import QUERY_SITES, Sites
@@ -62,11 +62,16 @@ def test_fixed_speed_keeps_direction_and_points_a_standing_ego_forward():
     assert torch.equal(out.ego_status[:, 2:], inputs.ego_status[:, 2:])
 
 
-def test_parse_perturbation():
-    assert parse_perturbation("ego_velocity=0.5").factor == 0.5
-    assert parse_perturbation("ego_velocity=100mps").fixed_mps == 100.0
+def test_the_parsers_the_cli_uses():
+    assert parse_perturb("ego_velocity=0.5") == {"factor": 0.5}
+    assert parse_perturb("ego_velocity=100mps") == {"fixed_mps": 100.0}
+    assert parse_perturb(None) is None
     with pytest.raises(ValueError, match="ego_velocity"):
-        parse_perturbation("speed=2")
+        parse_perturb("speed=2")
+    assert parse_context_noise("agent=0.7") == {"target": "agent", "magnitude": 0.7}
+    assert parse_context_noise("map=0.5") == {"target": "map", "magnitude": 0.5}
+    with pytest.raises(ValueError, match="agent=MAGNITUDE or map=MAGNITUDE"):
+        parse_context_noise("ego=0.5")
     with pytest.raises(ValueError, match="exactly one"):
         EgoVelocityPerturbation()
 

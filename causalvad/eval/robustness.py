@@ -44,7 +44,6 @@ same noise. The model is reached only through ``model.sites`` (``Sites.get`` / `
 from __future__ import annotations
 
 import contextlib
-import re
 from dataclasses import dataclass
 
 import torch
@@ -72,16 +71,6 @@ class EgoVelocityPerturbation:
 
     def name(self) -> str:
         return f"x{self.factor:g}" if self.factor is not None else f"{self.fixed_mps:g}mps"
-
-
-def parse_perturbation(spec: str) -> EgoVelocityPerturbation:
-    """'ego_velocity=0.5' -> factor 0.5; 'ego_velocity=100mps' -> fixed 100 m/s."""
-    m = re.fullmatch(r"\s*ego_velocity\s*=\s*([0-9.eE+-]+)\s*(mps)?\s*", spec)
-    if not m:
-        raise ValueError(f"perturbation {spec!r} is not understood; expected ego_velocity=FACTOR (e.g. 0.5) "
-                         f"or ego_velocity=SPEEDmps (e.g. 100mps)")
-    value = float(m.group(1))
-    return EgoVelocityPerturbation(fixed_mps=value) if m.group(2) else EgoVelocityPerturbation(factor=value)
 
 
 def _set_magnitude(v: torch.Tensor, magnitude: float, forward: torch.Tensor | None) -> torch.Tensor:
