@@ -175,7 +175,10 @@ def test_torchrun_rank_that_dies_stops_the_run_and_resume_finishes_it(store_dir,
     assert died.returncode != 0, died.stderr[-3000:]
     assert elapsed < 180, f"the surviving rank took {elapsed:.0f} s to stop"
     assert "rank 1 exits at step 5" in died.stderr
-    assert "failed (exitcode: 13) local_rank: 1" in died.stderr, died.stderr[-3000:]  # torchrun names the dead rank
+    # torchrun names the first failure it polls: the dead rank (exit 13) or, when rank 0 has already
+    # stopped with its clear error, rank 0 (exit 1); which comes first is a race
+    assert ("failed (exitcode: 13) local_rank: 1" in died.stderr
+            or "failed (exitcode: 1) local_rank: 0" in died.stderr), died.stderr[-3000:]
     # the survivor's own error: no traceback, where it stopped and how to go on
     assert ("causalvad train: error: rank 0 of 2 stopped at step 5: " in died.stderr
             and f"rerun the same command with --resume to continue from {run / 'last.pt'} (step 4)" in died.stderr), died.stderr[-3000:]
