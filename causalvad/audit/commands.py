@@ -37,15 +37,13 @@ def add_audit_commands(sub) -> None:
     add_compare_command(sub)
 
 
-def _num(x, digits: int = 3) -> str:
-    return "n/a" if x is None or x != x else f"{x:.{digits}f}"
-
-
 def _cell(entry: dict | None) -> str:
+    from causalvad.audit.compare import fmt_number  # here: parsing the command line stays light
+
     if not entry:
         return "n/a"
     lo, hi = entry["ci"]
-    return f"{_num(entry['value'])} [{_num(lo)}, {_num(hi)}] ({entry['frames']})"
+    return f"{fmt_number(entry['value'])} [{fmt_number(lo)}, {fmt_number(hi)}] ({entry['frames']})"
 
 
 def format_audit(summary: dict) -> str:

@@ -63,7 +63,8 @@ def compare_audits(audits_by_planner: dict, reference: str, metrics: list[str] |
             "confidence": confidence, "replicates": n_boot, "metrics": table}
 
 
-def _num(x, digits: int = 3) -> str:
+def fmt_number(x, digits: int = 3) -> str:
+    """A table cell: the value to ``digits`` places, n/a for None or NaN."""
     return "n/a" if x is None or x != x else f"{x:.{digits}f}"
 
 
@@ -73,8 +74,8 @@ def format_comparison(result: dict) -> str:
     lines = [f"{'metric':<46} {'planner':<20} {'mean':>8} {'± std':>7}  {'interval':<17}  {'− ' + ref:<26} frames"]
     for mid, row in result["metrics"].items():
         for name, cell in row.items():
-            ci = f"[{_num(cell['ci'][0])}, {_num(cell['ci'][1])}]"
+            ci = f"[{fmt_number(cell['ci'][0])}, {fmt_number(cell['ci'][1])}]"
             d = cell["diff"]
-            diff = "" if d is None or name == ref else f"{_num(d['value'])} [{_num(d['ci'][0])}, {_num(d['ci'][1])}]"
-            lines.append(f"{mid:<46} {name:<20} {_num(cell['mean']):>8} {_num(cell['std']):>7}  {ci:<17}  {diff:<26} {cell['frames']}")
+            diff = "" if d is None or name == ref else f"{fmt_number(d['value'])} [{fmt_number(d['ci'][0])}, {fmt_number(d['ci'][1])}]"
+            lines.append(f"{mid:<46} {name:<20} {fmt_number(cell['mean']):>8} {fmt_number(cell['std']):>7}  {ci:<17}  {diff:<26} {cell['frames']}")
     return "\n".join(lines)

@@ -66,14 +66,14 @@ def control_runs(base_cfg, world: Path, oracle_world: Path, out: Path, seeds: in
     runs = {ORACLE: []}
     for seed in range(seeds):
         cfg = apply_overrides(base_cfg, [f"train.seed={seed}", "scis.mode=none"])
-        _log(f"seed {seed}: training the oracle (VAD on the decorrelated world)", progress)
+        stage_log(f"seed {seed}: training the oracle (VAD on the decorrelated world)", progress)
         runs[ORACLE].append((seed, train_stage(cfg, oracle_world, out / "runs" / f"oracle-s{seed}", None, progress)))
     if full:
         for name, (prefix, override) in HEURISTICS.items():
             runs[name] = []
             for seed in range(seeds):
                 cfg = apply_overrides(base_cfg, [f"train.seed={seed}", "scis.mode=none", override])
-                _log(f"seed {seed}: training the heuristic control {name!r}", progress)
+                stage_log(f"seed {seed}: training the heuristic control {name!r}", progress)
                 runs[name].append((seed, train_stage(cfg, world, out / "runs" / f"{prefix}-s{seed}", None, progress)))
     return runs
 
@@ -90,7 +90,7 @@ def audit_stage(out: Path, world: Path, pairs: Path, runs: dict, seeds: int, pro
         for seed, spec in items:
             path = out / "audit" / f"{method.replace(' ', '_').replace(',', '')}-s{seed}.json"
             if not path.exists():
-                _log(f"seed {seed}: auditing {method}", progress)
+                stage_log(f"seed {seed}: auditing {method}", progress)
                 started = time.perf_counter()
                 audit = run_audit(spec, world, pairs_dir=pairs, cfg=AuditConfig(seed=seed), progress=progress)
                 audit.summary["seconds"] = time.perf_counter() - started
@@ -99,6 +99,7 @@ def audit_stage(out: Path, world: Path, pairs: Path, runs: dict, seeds: int, pro
     return audits
 
 
-def _log(msg: str, progress: bool) -> None:
+def stage_log(msg: str, progress: bool) -> None:
+    """One timestamped progress line of `causalvad reproduce`."""
     if progress:
         print(f"[reproduce {time.strftime('%H:%M:%S')}] {msg}", flush=True)

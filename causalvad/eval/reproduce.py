@@ -22,6 +22,7 @@ import torch
 
 from causalvad.atomic import atomic_write_text
 from causalvad.config import apply_overrides, run_preset
+from causalvad.eval.controls import stage_log as _log
 
 COUNTERFACTUAL_SPLITS = ("cf_empty_intersection", "cf_midblock_brake", "cf_jaywalk", "cf_cones_alone", "cf_cut_in")
 EGO_VELOCITY = {"x0.0": "ego_velocity=0.0", "x0.5": "ego_velocity=0.5", "x1.5": "ego_velocity=1.5", "100 m/s": "ego_velocity=100mps"}
@@ -33,11 +34,6 @@ ABLATION_SIZES = ((5, 2, 3), (10, 3, 6), (20, 5, 10))
 ABLATION_ALGORITHMS = ("kmeans", "kmedoids", "kmeans++")
 HIGHWAY_EPISODES = {"smoke": (1, ("intersection-v1",)), "nano": (10, ("intersection-v1", "roundabout-v0", "merge-v0", "highway-v0"))}
 CLOSED_LOOP_ROUTES = {"smoke": {False: 2, True: 3}, "nano": {False: 20, True: 100}}  # routes per planner: {full: routes}
-
-
-def _log(msg: str, progress: bool) -> None:
-    if progress:
-        print(f"[reproduce {time.strftime('%H:%M:%S')}] {msg}", flush=True)
 
 
 def _world_ready(world: Path) -> bool:
