@@ -1,14 +1,21 @@
 """Each VAD loss term against values computed by hand."""
 
+import dataclasses
 import math
+from types import SimpleNamespace
 
+import pytest
 import torch
 
 from causalvad.data.batch import Targets
 from causalvad.geometry import normalize_xy
 from causalvad.model.box_code import encode_boxes
 from causalvad.model.config import LossConfig
+from causalvad.geometry import DETECTION_CLASSES
 from causalvad.model.losses import (
+    boundary_crossed,
+    class_indices,
+    constraint_inputs,
     detection_layer_loss,
     direction_loss_sum,
     ego_agent_collision_loss,
@@ -18,6 +25,8 @@ from causalvad.model.losses import (
     map_targets,
     motion_loss,
     planning_imitation,
+    planning_imitation_all_heads,
+    segments_intersect,
     sigmoid_focal_sum,
     wrap_half_pi,
 )
@@ -96,6 +105,17 @@ def test_map_layer_loss_points_and_direction():
     assert dirn.item() < 1e-5  # same direction once the best order is taken
 
 
+def test_map_targets_orders_of_a_polygon():
+    angles = torch.linspace(0, 2 * math.pi, 20)
+    ring = torch.stack([5 * angles.cos(), 5 * angles.sin()], -1)
+    ring[-1] = ring[0]
+    targets = make_targets(torch.zeros(0, 7), torch.zeros(0, dtype=torch.long), polylines=ring[None], map_labels=torch.tensor([1]))
+    (_, orders, valid), = map_targets(targets)
+    assert orders.shape == (1, 19, 20, 2) and valid.all()  # VAD's v2
+    (_, orders, _), = map_targets(targets, both_directions=True)
+    assert orders.shape == (1, 38, 20, 2)
+
+
 def test_direction_loss_perpendicular_is_one_per_segment():
     gt = torch.stack([torch.zeros(20), torch.arange(20.0)], -1)[None]
     pred = torch.stack([torch.arange(20.0), torch.zeros(20)], -1)[None]
@@ -103,7 +123,7 @@ def test_direction_loss_perpendicular_is_one_per_segment():
     assert math.isclose(direction_loss_sum(gt.flip(1), gt).item(), 38.0, rel_tol=1e-6)
 
 
-def test_motion_loss_best_mode_by_endpoint():
+def test_motion_loss_best_mode_at_last_valid_step():
     boxes = torch.tensor([[3.0, 4.0, 0, 2, 4, 1.5, 0]])
     t = torch.arange(1, 7.0)
     future = torch.stack([torch.full((6,), 3.0), 4.0 + t], -1)  # moves +1 m/step in y
@@ -114,13 +134,41 @@ def test_motion_loss_best_mode_by_endpoint():
     rel[0, 1, 1, :, 1] = t + 0.5      # mode 1: 0.5 m off everywhere (offsets: only the first) -> best
     scores = torch.tensor([[[0.0, 0.0], [1.0, -1.0]]])
     matches = [(torch.tensor([1]), torch.tensor([0]))]
-    reg, cls = motion_loss(rel, scores, matches, targets, LossConfig())
-    assert math.isclose(reg.item(), 0.5, rel_tol=1e-5)  # VAD: L1 on per-step offsets
+    reg, cls = motion_loss(rel, scores, matches, targets, LossConfig(motion_best_mode_at="last_valid"))
+    assert math.isclose(reg.item(), 0.5, rel_tol=1e-5)  # L1 on per-step offsets
     # every query enters the mode focal loss; the unmatched query 0 has an all-zero target
     expected_cls = 2 * focal_by_hand(0.0, 0) + focal_by_hand(1.0, 0) + focal_by_hand(-1.0, 1)
     assert math.isclose(cls.item(), expected_cls, rel_tol=1e-5)
-    reg_pos, _ = motion_loss(rel, scores, matches, targets, LossConfig(trajectory_target="positions"))
+    reg_pos, _ = motion_loss(rel, scores, matches, targets, LossConfig(trajectory_target="positions", motion_best_mode_at="last_valid"))
     assert math.isclose(reg_pos.item(), 4 * 0.5, rel_tol=1e-5)  # 4 valid steps x 0.5 m
+    # VAD ("final", the default): the final step is invalid, its masked distance is 0 for every
+    # mode, so mode 0 (too fast: offsets 2 vs 1 m on the 4 valid steps) is the best mode
+    reg_final, cls_final = motion_loss(rel, scores, matches, targets, LossConfig())
+    assert math.isclose(reg_final.item(), 4 * 1.0, rel_tol=1e-5)
+    expected = 2 * focal_by_hand(0.0, 0) + focal_by_hand(1.0, 1) + focal_by_hand(-1.0, 0)
+    assert math.isclose(cls_final.item(), expected, rel_tol=1e-5)
+
+
+def test_motion_loss_best_mode_at_the_final_step():
+    boxes = torch.tensor([[0.0, 0.0, 0, 2, 4, 1.5, 0], [5.0, 5.0, 0, 2, 4, 1.5, 0]])
+    t = torch.arange(1, 7.0)
+    future = torch.stack([torch.zeros(6), t], -1)
+    agent_mask = torch.tensor([[True] * 6, [False] * 6])  # agent 1 has no valid future at all
+    targets = make_targets(boxes, torch.tensor([0, 0]), agent_future=torch.stack([future, future + 5.0]), agent_mask=agent_mask)
+    rel = torch.zeros(1, 2, 2, 6, 2)
+    rel[0, 0, 0] = future
+    rel[0, 0, 0, 5, 0] = 3.0                # mode 0: exact but 3 m off at the final step
+    rel[0, 0, 1] = future + torch.tensor([0.0, 1.0])  # mode 1: 1 m off everywhere -> best at the final step
+    scores = torch.tensor([[[0.5, -0.5], [0.2, 0.3]]])
+    matches = [(torch.tensor([0, 1]), torch.tensor([0, 1]))]
+    reg, cls = motion_loss(rel, scores, matches, targets, LossConfig())
+    assert math.isclose(reg.item(), 1.0 / 2, rel_tol=1e-5)  # mode 1's offsets: 1 m at step 1 only; 2 matched
+    # VAD: agent 1 (no valid step) still gets a mode target, mode 0
+    expected = focal_by_hand(0.5, 0) + focal_by_hand(-0.5, 1) + focal_by_hand(0.2, 1) + focal_by_hand(0.3, 0)
+    assert math.isclose(cls.item(), expected / 2, rel_tol=1e-5)
+    _, cls_old = motion_loss(rel, scores, matches, targets, LossConfig(motion_best_mode_at="last_valid"))
+    expected_old = focal_by_hand(0.5, 0) + focal_by_hand(-0.5, 1) + focal_by_hand(0.2, 0) + focal_by_hand(0.3, 0)
+    assert math.isclose(cls_old.item(), expected_old / 2, rel_tol=1e-5)
 
 
 def test_planning_imitation_masked_mean():
@@ -133,6 +181,19 @@ def test_planning_imitation_masked_mean():
     assert math.isclose(planning_imitation(plan, gt, mask, "offsets").item(), 2.0 / 10, rel_tol=1e-6)
 
 
+@pytest.mark.parametrize("target", ["offsets", "positions"])
+def test_planning_imitation_all_heads_divides_by_every_entry(target):
+    # B=1, one valid step, error 1.0 (x) on the commanded head; the other heads are far off
+    plan_all = torch.full((1, 3, 6, 2), 5.0)
+    plan_all[0, 1] = 0.0
+    plan_all[0, 1, 0, 0] = 1.0
+    gt = torch.zeros(1, 6, 2)
+    mask = torch.tensor([[True] + [False] * 5])
+    loss = planning_imitation_all_heads(plan_all, gt, mask, torch.tensor([1]), target)
+    assert math.isclose(loss.item(), 1.0 / (1 * 3 * 6 * 2), rel_tol=1e-6)  # VAD's mmdet mean
+    assert math.isclose(planning_imitation(plan_all[:, 1], gt, mask, target).item(), 0.5, rel_tol=1e-6)
+
+
 def test_ego_boundary_loss_hand_value():
     plan = torch.zeros(1, 6, 2)
     plan[0, :, 1] = torch.arange(1, 7.0) * 10  # y = 10 ... 60 m
@@ -142,6 +203,109 @@ def test_ego_boundary_loss_hand_value():
     score = torch.tensor([[0.9, 0.2]])
     loss = ego_boundary_loss(plan, pts, score, torch.ones(1, 6, dtype=torch.bool), 0.5, 1.0)
     assert math.isclose(loss.item(), 0.6 / 6, rel_tol=1e-5)
+
+
+def test_segments_intersect():
+    p0, p1 = torch.tensor([0.0, 0.0]), torch.tensor([0.0, 2.0])
+    assert segments_intersect(p0, p1, torch.tensor([-1.0, 1.0]), torch.tensor([1.0, 1.0])).item()
+    assert not segments_intersect(p0, p1, torch.tensor([-1.0, 3.0]), torch.tensor([1.0, 3.0])).item()  # beyond the end
+    assert not segments_intersect(p0, p1, torch.tensor([0.5, 0.0]), torch.tensor([0.5, 2.0])).item()  # parallel
+    assert segments_intersect(p0, p1, torch.tensor([0.0, 2.0]), torch.tensor([1.0, 2.0])).item()  # touching counts
+
+
+def boundary_along_y(y):
+    """One boundary (score 0.9) along x = -9.5 ... 9.5 at height y, 1 m apart; a second, low-score one."""
+    pts = torch.full((1, 2, 20, 2), 500.0)
+    pts[0, 0] = torch.stack([torch.arange(20.0) - 9.5, torch.full((20,), y)], -1)
+    pts[0, 1] = torch.stack([torch.full((20,), 0.5), torch.linspace(-30, 30, 20)], -1)  # along the plan, ignored
+    return pts, torch.tensor([[0.9, 0.1]])
+
+
+def test_ego_boundary_loss_is_zero_after_the_plan_crosses_a_boundary():
+    plan = torch.tensor([[[0.5, 20.0], [0.5, 24.5], [0.5, 25.25], [0.5, 25.5], [0.5, 25.75], [0.5, 30.0]]])
+    pts, score = boundary_along_y(25.0)
+    mask = torch.ones(1, 6, dtype=torch.bool)
+    # per step 1 - distance: 0, 0.5, 0.75, 0.5, 0.25, 0; the segment step 2 -> 3 crosses y = 25
+    assert boundary_crossed(plan, pts, score >= 0.5).tolist() == [[False, False, True, True, True, True]]
+    assert math.isclose(ego_boundary_loss(plan, pts, score, mask).item(), 0.5 / 6, rel_tol=1e-5)
+    assert math.isclose(ego_boundary_loss(plan, pts, score, mask, crossing_rule=False).item(), 2.0 / 6, rel_tol=1e-5)
+
+
+def test_ego_boundary_crossing_counts_the_segment_from_the_origin():
+    plan = torch.zeros(1, 6, 2)
+    plan[0, :, 0] = 0.5
+    plan[0, :, 1] = torch.tensor([2.0, 2.25, 2.5, 2.75, 3.0, 3.25])
+    pts, score = boundary_along_y(1.5)  # crossed between the origin and step 1
+    mask = torch.ones(1, 6, dtype=torch.bool)
+    assert boundary_crossed(plan, pts, score >= 0.5).all()
+    assert ego_boundary_loss(plan, pts, score, mask).item() == 0.0
+    # without the rule: steps 1 and 2 are 0.5 and 0.75 m from the boundary
+    assert math.isclose(ego_boundary_loss(plan, pts, score, mask, crossing_rule=False).item(), (0.5 + 0.25) / 6, rel_tol=1e-5)
+    assert not boundary_crossed(plan, pts, torch.zeros(1, 2, dtype=torch.bool)).any()  # no boundary kept
+
+
+def fake_outputs(labels, requires_grad=False):
+    """Final-layer outputs for the constraint losses: one confident query per label, agents standing
+    at (0, 10) with their mode 1 (the likely one), boundary map element 0 at y = 10.5."""
+    q = len(labels)
+    det_logits = torch.full((1, 1, q, 10), -5.0)
+    for i, c in enumerate(labels):
+        det_logits[0, 0, i, c] = 5.0
+    det_boxes = torch.zeros(1, 1, q, 10)
+    det_boxes[..., 1] = 10.0
+    rel = torch.full((1, q, 2, 6, 2), 100.0)
+    rel[:, :, 1] = 0.0
+    map_points = torch.full((1, 1, 2, 20, 2), 0.99)
+    map_points[0, 0, 0] = torch.stack([torch.linspace(0.2, 0.8, 20), torch.full((20,), (10.5 + 30) / 60)], -1)
+    map_logits = torch.tensor([[[[-5.0, -5.0, 5.0], [-5.0, -5.0, -5.0]]]])
+    if requires_grad:
+        for t in (det_boxes, rel, map_points):
+            t.requires_grad_(True)
+    return SimpleNamespace(det_logits=det_logits, det_boxes=det_boxes, motion_trajs_rel=rel,
+                           motion_scores=torch.tensor([[[0.0, 1.0]] * q]), map_points=map_points, map_logits=map_logits)
+
+
+def test_collision_classes_are_vad_vehicles_only():
+    car, bicycle, motorcycle = (DETECTION_CLASSES.index(n) for n in ("car", "bicycle", "motorcycle"))
+    c = constraint_inputs(fake_outputs([car, bicycle, motorcycle]), LossConfig())
+    assert c["vehicle"].tolist() == [[True, False, False]]
+    assert torch.allclose(c["agent_traj"][0, :, 0], torch.tensor([0.0, 10.0]))
+    plan = torch.zeros(1, 6, 2)
+    plan[0, 0] = torch.tensor([0.0, 10.0])
+    mask = torch.ones(1, 6, dtype=torch.bool)
+    bike = constraint_inputs(fake_outputs([bicycle]), LossConfig())
+    assert ego_agent_collision_loss(plan, bike["agent_traj"], bike["vehicle"], mask).item() == 0.0  # a bicycle is ignored
+    old = constraint_inputs(fake_outputs([bicycle]), LossConfig(collision_classes=(0, 1, 2, 3, 4, 6, 7)))
+    assert math.isclose(ego_agent_collision_loss(plan, old["agent_traj"], old["vehicle"], mask).item(), (1.5 + 3.0) / 2 / 6, rel_tol=1e-6)
+
+
+@pytest.mark.parametrize("detach", [False, True])
+def test_constraint_losses_backpropagate_into_perception_unless_detached(detach):
+    out = fake_outputs([0], requires_grad=True)
+    c = constraint_inputs(out, LossConfig(constraint_detach_perception=detach))
+    plan = torch.zeros(1, 6, 2)
+    plan[0, :, 1] = torch.tensor([9.0, 9.5, 10.0, 10.2, 10.4, 10.45])
+    mask = torch.ones(1, 6, dtype=torch.bool)
+    loss = ego_boundary_loss(plan, c["map_m"], c["map_prob"][..., 2], mask) + ego_agent_collision_loss(plan, c["agent_traj"], c["vehicle"], mask)
+    assert loss.item() > 0
+    if detach:
+        assert not loss.requires_grad
+        return
+    loss.backward()
+    assert out.map_points.grad.abs().sum() > 0
+    assert out.det_boxes.grad[..., :2].abs().sum() > 0 and out.det_boxes.grad[..., 2:].abs().sum() == 0
+    assert out.motion_trajs_rel.grad[:, :, 1].abs().sum() > 0 and out.motion_trajs_rel.grad[:, :, 0].abs().sum() == 0
+
+
+def test_loss_config_rejects_unknown_choices():
+    with pytest.raises(ValueError):
+        LossConfig(plan_l1_norm="mean")
+    with pytest.raises(ValueError):
+        dataclasses.replace(LossConfig(), motion_best_mode_at="best")
+    with pytest.raises(ValueError):
+        LossConfig(collision_classes=("car", "plane"))
+    assert class_indices(LossConfig(collision_classes=("0", "truck", 4)).collision_classes) == (0, 1, 4)
+    assert class_indices(LossConfig().collision_classes) == (0, 1, 2, 3, 4)  # VAD: index <= 4
 
 
 def test_ego_agent_collision_loss_hand_value():

@@ -11,6 +11,7 @@ from causalvad.model.matching import (
     hungarian,
     match_detection,
     match_map,
+    order_indices,
     ordered_points_cost,
     padded_orders,
     polyline_orders,
@@ -62,18 +63,39 @@ def test_detection_matching_uses_focal_and_l1_on_first_8_dims():
     assert rows.tolist() == [1]
 
 
+def make_ring(p=20):
+    angles = torch.linspace(0, 2 * math.pi, p)
+    ring = torch.stack([angles.cos(), angles.sin()], -1)
+    ring[-1] = ring[0]
+    return ring
+
+
 def test_polyline_orders_open_and_closed():
     line = torch.stack([torch.linspace(0, 1, 20), torch.zeros(20)], -1)
     orders = polyline_orders(line)
-    assert orders.shape == (2, 20, 2)
-    assert torch.equal(orders[1], line.flip(0))
-    angles = torch.linspace(0, 2 * math.pi, 20)
-    ring = torch.stack([angles.cos(), angles.sin()], -1)
-    ring[-1] = ring[0]
+    assert orders.shape == (2, 20, 2)  # an open polyline: its two directions
+    assert torch.equal(orders[0], line) and torch.equal(orders[1], line.flip(0))
+    ring = make_ring()
     orders = polyline_orders(ring)
-    assert orders.shape == (38, 20, 2)
-    assert torch.allclose(orders[1, 0], ring[1]) and torch.allclose(orders[1, -1], ring[1])
-    assert all(torch.allclose(o[0], o[-1]) for o in orders)
+    assert orders.shape == (19, 20, 2)  # VAD's v2: a polygon's 19 shifts, one direction (fixed_num - 1)
+    assert torch.equal(orders[0], ring)
+    assert torch.allclose(orders[1, 0], ring[18]) and torch.allclose(orders[1, 1], ring[0])  # roll right by 1
+    assert all(torch.allclose(o[0], o[-1]) for o in orders)  # closed again
+    starts = {tuple(o[0].tolist()) for o in orders}
+    assert len(starts) == 19  # each distinct point starts one order
+    # one direction: every order runs counter-clockwise like the ring (positive signed area)
+    area = lambda o: 0.5 * (o[:-1, 0] * o[1:, 1] - o[1:, 0] * o[:-1, 1]).sum()
+    assert all(area(o) > 0 for o in orders)
+    both = polyline_orders(ring, both_directions=True)
+    assert both.shape == (38, 20, 2) and sum(area(o) < 0 for o in both) == 19
+
+
+def test_order_indices_counts():
+    assert order_indices(20, closed=False).shape == (2, 20)
+    assert order_indices(20, closed=True).shape == (19, 20)
+    assert order_indices(20, closed=True, both_directions=True).shape == (38, 20)
+    idx = order_indices(5, closed=True)
+    assert idx.tolist() == [[0, 1, 2, 3, 0], [3, 0, 1, 2, 3], [2, 3, 0, 1, 2], [1, 2, 3, 0, 1]]
 
 
 def test_map_matching_takes_the_best_order():
@@ -90,12 +112,15 @@ def test_map_matching_takes_the_best_order():
 
 def test_padded_orders_mixes_open_and_closed():
     line = torch.stack([torch.linspace(0, 1, 20), torch.zeros(20)], -1)
-    angles = torch.linspace(0, 2 * math.pi, 20)
-    ring = torch.stack([angles.cos(), angles.sin()], -1)
-    ring[-1] = ring[0]
+    ring = make_ring()
     orders, valid = padded_orders(torch.stack([line, ring]))
-    assert orders.shape == (2, 38, 20, 2)
-    assert valid[0].tolist() == [True, True] + [False] * 36 and valid[1].all()
+    assert orders.shape == (2, 19, 20, 2)
+    assert valid[0].tolist() == [True, True] + [False] * 17 and valid[1].all()
     assert torch.equal(orders[0, :2], polyline_orders(line))
     assert torch.equal(orders[1], polyline_orders(ring))
     assert torch.equal(orders[0, 5], line)  # padding repeats the first order
+    both, both_valid = padded_orders(torch.stack([line, ring]), both_directions=True)
+    assert both.shape == (2, 38, 20, 2) and both_valid.sum(1).tolist() == [2, 38]
+    assert torch.equal(both[1], polyline_orders(ring, both_directions=True))
+    only_open, open_valid = padded_orders(line[None])
+    assert only_open.shape == (1, 2, 20, 2) and open_valid.all()

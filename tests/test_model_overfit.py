@@ -1,5 +1,7 @@
 """A smoke VAD overfits a handful of hand-built samples: the total loss falls by a large factor."""
 
+import dataclasses
+
 import torch
 
 from causalvad.model import VAD, model_preset, vad_loss
@@ -8,7 +10,9 @@ from causalvad.model.toy_samples import toy_batch
 
 def test_smoke_model_overfits_a_few_samples():
     torch.manual_seed(0)
+    # capacity, not loss weighting: the old planning L1 (VAD's all-heads mean is 3x smaller and learns slower)
     cfg = model_preset("smoke")
+    cfg.loss = dataclasses.replace(cfg.loss, plan_l1_norm="commanded_valid")
     model = VAD(cfg)
     batch = toy_batch(4)
     opt = torch.optim.AdamW(model.parameters(), lr=2e-3, weight_decay=0.0)

@@ -23,10 +23,23 @@ command only selects the planning head.
 
 Image normalisation (camera encoder), a known trap with checkpoints: images arrive RGB uint8;
 with ``image_bgr`` the channels are reversed first; then ``(pixel - image_mean) / image_std`` per
-channel on 0..255 values. ``tiny`` uses VAD-tiny's exact ``img_norm_cfg`` (caffe style: BGR,
-mean (103.530, 116.280, 123.675), std (1, 1, 1)), which a released VAD-tiny checkpoint needs;
-``nano`` and ``smoke`` (backbones trained from scratch) use torchvision's RGB ImageNet mean
-(123.675, 116.28, 103.53) and std (58.395, 57.12, 57.375), which keep the inputs near unit scale.
+channel on 0..255 values (mean and std in the order the network sees). Every preset uses
+torchvision's RGB ImageNet statistics, mean (123.675, 116.28, 103.53) and std (58.395, 57.12,
+57.375): that is VAD-tiny's exact ``img_norm_cfg`` (``to_rgb=True``: RGB, what its torchvision
+ImageNet ResNet-50 was trained on), and it keeps inputs near unit scale for the backbones
+trained from scratch. ``image_bgr=True`` with mean (103.530, 116.280, 123.675) and std (1, 1, 1)
+is the caffe-style alternative, for a checkpoint or backbone trained that way.
+
+Backbone weights: ``backbone_weights`` is a torchvision-format ImageNet ResNet-50 state dict
+(``resnet50-0676ba61.pth``, the file VAD's ``torchvision://resnet50`` names; ``.safetensors``
+too when the safetensors package is installed), read when a model is built for training
+(``VAD(cfg)``, ``causalvad train ... model.backbone_weights=PATH``). Building a model to load a
+checkpoint into (``load_trained``, resuming) does not read it: the checkpoint holds the weights
+and the file need not exist there. ``frozen_bn`` keeps its meaning, VAD's ``norm_eval`` (the
+BatchNorm statistics and affine terms stay fixed), and with ``frozen_stages`` it applies only
+when ``backbone_weights`` is set: a random ResNet (no weights, which is logged at build) trains
+every layer with ordinary BatchNorm, since frozen random statistics would make BatchNorm the
+identity (see causalvad/model/backbone.py).
 """
 
 from __future__ import annotations
@@ -46,9 +59,15 @@ class LossConfig:
     losses are summed over queries and classes and divided by the number of matched ground
     truths (at least 1); box L1 and map-point L1 are summed over their coordinates and divided
     by the same count; motion L1 is summed over valid steps and coordinates of the best mode and
-    divided by the number of matched agents with any valid future step; planning imitation is the
-    mean over valid (step, coordinate) entries; the three constraint losses are means over valid
-    (sample, step) (the collision loss over valid (sample, step, axis), as VAD's).
+    divided by the number of matched agents; planning imitation (``plan_l1_norm`` "all_heads", as
+    VAD's ``loss_plan_reg``) is the L1 over all three command heads weighted by command one-hot x
+    step mask, divided by every entry (B x 3 x T x 2); the three constraint losses are means over
+    valid (sample, step) (the collision loss over valid (sample, step, axis)).
+
+    The choices where VAD's code and ours could differ are fields, VAD's behaviour the default:
+    ``plan_l1_norm``, ``boundary_crossing_rule``, ``constraint_detach_perception``,
+    ``collision_classes``, ``motion_best_mode_at``, ``map_polygon_both_directions`` (see
+    ``causalvad.model.losses``).
     """
 
     det_cls: float = 2.0
@@ -82,6 +101,37 @@ class LossConfig:
     collision_x_m: float = 1.5
     collision_y_m: float = 3.0
     lane_radius_m: float = 2.0
+    # Planning L1 denominator: "all_heads" (VAD: every entry of the three heads, B*3*T*2, so a
+    # sample's weight does not depend on its mask) | "commanded_valid" (the commanded head's
+    # valid entries only: 3x larger, and a short valid future weighs as much as a full one).
+    plan_l1_norm: str = "all_heads"
+    # VAD's PlanMapBoundLoss: from the first step whose segment (from the previous step, from the
+    # origin for step 1) crosses a segment of its nearest boundary, that step's and every later
+    # step's boundary loss is 0 (past a boundary, pushing away from it would push back across).
+    boundary_crossing_rule: bool = True
+    # False (VAD): the constraint losses back-propagate into the predicted map points, box centres
+    # and agent trajectories they read (scores, thresholds, best modes select, without gradient);
+    # True: they read all perception detached and only push the plan.
+    constraint_detach_perception: bool = False
+    # Predicted classes that count as vehicles for the collision loss (VAD: index <= 4).
+    collision_classes: tuple = ("car", "truck", "construction_vehicle", "bus", "trailer")
+    # Motion best mode: the smallest distance at the "final" step (VAD; masked, so an agent whose
+    # final step is invalid gets mode 0, and every matched agent gets a mode target) or at each
+    # agent's "last_valid" step (agents with no valid step get no mode target).
+    motion_best_mode_at: str = "final"
+    # Map GT orders of a polygon: False = one direction, P-1 shifts (VAD's v2); True = both (2(P-1)).
+    map_polygon_both_directions: bool = False
+
+    def __post_init__(self):
+        for name, allowed in (("plan_l1_norm", ("all_heads", "commanded_valid")),
+                              ("motion_best_mode_at", ("final", "last_valid"))):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"LossConfig.{name} is {getattr(self, name)!r}; expected one of {allowed}")
+        from causalvad.geometry import DETECTION_CLASSES
+
+        for c in self.collision_classes:
+            if not (c in DETECTION_CLASSES or str(c).isdigit() and int(c) < len(DETECTION_CLASSES)):
+                raise ValueError(f"LossConfig.collision_classes holds {c!r}; expected names or indices of {DETECTION_CLASSES}")
 
 
 @dataclass
@@ -105,15 +155,17 @@ class ModelConfig:
     pillar_heights: tuple = (-1.5, -0.5, 0.5, 1.5)  # metres (ego frame z)
     raster_channels: int = 3
     raster_width: int = 32                # hidden channels of the raster CNN
+    raster_temporal: bool = False         # raster encoder fuses the previous BEV, ego-motion warped (bev_raster.py)
     # cameras
     backbone: str = "small_cnn"           # "resnet50" | "small_cnn"
     image_h: int = 64                     # images are resized to this (intrinsics scaled along)
     image_w: int = 176
-    image_bgr: bool = False               # reverse RGB -> BGR before normalising (VAD-tiny: True)
+    image_bgr: bool = False               # reverse RGB -> BGR before normalising (caffe style; VAD-tiny: False)
     image_mean: tuple = (123.675, 116.28, 103.53)
     image_std: tuple = (58.395, 57.12, 57.375)
-    frozen_stages: int = 1                # ResNet: 1 freezes stem + layer1 (VAD); 0 none
-    frozen_bn: bool = True                # ResNet BatchNorm frozen (VAD's norm_eval)
+    backbone_weights: str = ""            # ImageNet ResNet-50 state dict, torchvision keys (module doc); "" = random
+    frozen_stages: int = 1                # ResNet with backbone_weights: 1 freezes stem + layer1 (VAD); 0 none
+    frozen_bn: bool = True                # ResNet with backbone_weights: VAD's norm_eval (BN statistics and affine fixed)
     small_cnn_width: int = 32
     # detection
     num_object_queries: int = 50
@@ -131,6 +183,15 @@ class ModelConfig:
     num_modes: int = 6
     future_steps: int = 6
     num_commands: int = 3
+    # planning's key selection (planning.py): VAD's query_thresh (VAD-tiny 0.0 = read every
+    # query) and query_use_fix_pad (a zero "null" key always present; needed when the threshold
+    # can mask every key)
+    planning_query_threshold: float = 0.0
+    planning_null_token: bool = False
+    # which map elements motion reads (motion.py): "near_confident" (VAD) | "all"
+    motion_map_keys: str = "near_confident"
+    motion_map_threshold: float = 0.5
+    motion_map_distance: float = 0.2      # normalised BEV units, VAD's dis_thresh
     ego_status_dim: int = 5
     can_bus_dim: int = 18
     loss: LossConfig = field(default_factory=LossConfig)
@@ -148,8 +209,18 @@ class ModelConfig:
             raise ValueError(f"ModelConfig.sca_points={self.sca_points} must be a multiple of len(pillar_heights)={len(self.pillar_heights)}")
         if self.map_self_attention not in ("full", "decoupled"):
             raise ValueError(f"ModelConfig.map_self_attention is {self.map_self_attention!r}; expected 'full' or 'decoupled'")
+        if not 0.0 <= self.planning_query_threshold < 1.0:
+            raise ValueError(f"ModelConfig.planning_query_threshold is {self.planning_query_threshold}; expected a score in [0, 1)")
+        if self.planning_query_threshold > 0.0 and not self.planning_null_token:
+            raise ValueError("ModelConfig.planning_query_threshold > 0 needs planning_null_token=true (a frame with no query "
+                             "above the threshold would leave the ego query nothing to attend to)")
+        if self.motion_map_keys not in ("near_confident", "all"):
+            raise ValueError(f"ModelConfig.motion_map_keys is {self.motion_map_keys!r}; expected 'near_confident' or 'all'")
         if self.loss.trajectory_target not in ("offsets", "positions"):
             raise ValueError(f"LossConfig.trajectory_target is {self.loss.trajectory_target!r}; expected 'offsets' or 'positions'")
+        if self.backbone_weights and (self.bev_encoder != "camera" or self.backbone != "resnet50"):
+            raise ValueError(f"ModelConfig.backbone_weights is set ({self.backbone_weights}), but only the camera encoder's "
+                             f"ResNet-50 reads it; this config has bev_encoder={self.bev_encoder!r}, backbone={self.backbone!r}")
         if len(self.image_mean) != 3 or len(self.image_std) != 3:
             raise ValueError("ModelConfig.image_mean and image_std must hold 3 values (R, G, B)")
         return self
@@ -183,7 +254,7 @@ def _tiny() -> ModelConfig:
         embed_dim=256, ffn_dim=512, num_heads=8, dropout=0.1,
         bev_h=100, bev_w=100, bev_layers=3, tsa_points=4, sca_points=8,
         image_h=384, image_w=640,
-        image_bgr=True, image_mean=(103.530, 116.280, 123.675), image_std=(1.0, 1.0, 1.0),
+        image_bgr=False, image_mean=(123.675, 116.28, 103.53), image_std=(58.395, 57.12, 57.375),  # VAD-tiny img_norm_cfg
         num_object_queries=300, det_layers=3, det_points=4,
         num_map_queries=100, map_points=20, map_layers=3, map_attn_points=4, map_self_attention="full",
     )

@@ -5,13 +5,27 @@
                                                  auxiliary losses), each layer matched on its own
   motion_reg, motion_cls                         on the agents matched at the last detection layer
   plan_imitation, plan_boundary, plan_collision, plan_lane_dir
-Normalisation is documented on ``LossConfig``. The constraint losses read the final layer's
-predicted map, scores and agent trajectories detached: our choice (VAD's ``perception_detach``
-option), so the planning constraints push the plan, never the perception they read.
+Normalisation is documented on ``LossConfig``.
 
-Choices beyond the spec, documented here: the ego-boundary loss has no segment-crossing term
-(VAD also zeroes the steps after the plan crosses a boundary); the collision loss uses
-``geometry.VEHICLE_CLASSES`` (VAD: class index <= 4, without motorcycle and bicycle).
+Where VAD's code (hustvl/VAD: ``VAD_head.py`` ``loss_planning`` / ``get_best_fut_preds``,
+``utils/plan_loss.py``, ``nuscenes_vad_dataset.py`` ``LiDARInstanceLines``) is followed, with
+our former variant kept as a ``LossConfig`` option. VAD's is the default, because ``tiny`` is
+meant to reproduce VAD-tiny's training signal; the old variants stay for comparison:
+  plan_l1_norm="all_heads"            L1 over all 3 heads, weight = command one-hot x step mask,
+                                      mmdet mean over all B*3*T*2 entries ("commanded_valid":
+                                      commanded head, divided by its valid entries)
+  boundary_crossing_rule=True         the boundary loss is 0 from the first step whose segment
+                                      crosses its nearest boundary ("plan_map_bound_loss")
+  constraint_detach_perception=False  the constraint losses back-propagate into map points, box
+                                      centres and agent trajectories (True: read detached)
+  collision_classes                   car, truck, construction_vehicle, bus, trailer (VAD: index
+                                      <= 4; ``geometry.VEHICLE_CLASSES`` also has motorcycle, bicycle)
+  motion_best_mode_at="final"         best mode by the masked distance at the final step
+                                      ("last_valid": at each agent's last valid step)
+  map_polygon_both_directions=False   polygon GT orders: P-1 shifts, one direction (VAD's v2)
+Choices beyond VAD, documented here: ``trajectory_target`` (offsets as VAD, or positions); the
+constraint losses' means run over valid (sample, step), VAD's over every (sample, step); a
+polygon's GT orders shift its 20 resampled points (VAD's v2 shifts the original vertices).
 """
 
 from __future__ import annotations
@@ -23,8 +37,8 @@ import torch.nn.functional as F
 
 from causalvad.data.batch import Targets
 from causalvad.geometry import (
+    DETECTION_CLASSES,
     MAP_CLASSES,
-    VEHICLE_CLASSES,
     denormalize_xy,
     normalize_xy,
 )
@@ -71,12 +85,12 @@ def detection_layer_loss(logits, boxes, targets: Targets, cfg: LossConfig):
 
 
 # ---------------------------------------------------------------- map
-def map_targets(targets: Targets):
-    """Per sample: (labels (G,), orders (G,O,P,2) normalised, valid (G,O))."""
+def map_targets(targets: Targets, both_directions: bool = False):
+    """Per sample: (labels (G,), orders (G,O,P,2) normalised, valid (G,O)); see ``padded_orders``."""
     out = []
     for i in range(targets.map_labels.shape[0]):
         m = targets.map_mask[i]
-        orders, valid = padded_orders(targets.map_polylines[i][m])
+        orders, valid = padded_orders(targets.map_polylines[i][m], both_directions=both_directions)
         out.append((targets.map_labels[i][m], normalize_xy(orders), valid))
     return out
 
@@ -120,10 +134,13 @@ def motion_loss(trajs_rel, scores, matches, targets: Targets, cfg: LossConfig):
     """trajs_rel (B,Q,K,T,2) positions relative to the agent centre; scores (B,Q,K) logits; matches
     from the last detection layer. Returns (reg, cls), unweighted.
 
-    As VAD: the best mode is the one with the smallest distance to the GT at the endpoint (here the
-    last valid step); L1 on that mode (offsets or positions, ``cfg.trajectory_target``) over valid
-    steps; mode focal loss over every query (one-hot best mode for matched agents with a valid
-    future, all-zero otherwise); both divided by the number of matched agents (at least 1).
+    As VAD: the best mode has the smallest distance to the GT at the endpoint: with
+    ``motion_best_mode_at="final"`` (VAD's ``get_best_fut_preds``) the final step's distance times
+    its mask, so an agent whose final step is invalid gets mode 0 (argmin of zeros) and every
+    matched agent gets a mode target; with "last_valid" each agent's last valid step, and agents
+    with no valid step get none. L1 on that mode (offsets or positions, ``cfg.trajectory_target``)
+    over valid steps; mode focal loss over every query (one-hot best mode as above, all-zero
+    otherwise); both divided by the number of matched agents (at least 1).
     """
     b, q, k, t, _ = trajs_rel.shape
     cls_target = torch.zeros_like(scores)
@@ -135,16 +152,20 @@ def motion_loss(trajs_rel, scores, matches, targets: Targets, cfg: LossConfig):
             continue
         g = torch.nonzero(targets.box_mask[i], as_tuple=False).squeeze(-1)[cols]
         mask = targets.agent_future_mask[i, g]  # (n,T)
-        keep = mask.any(-1)
+        keep = mask.any(-1) if cfg.motion_best_mode_at == "last_valid" else torch.ones_like(mask[:, 0])
         if not keep.any():
             continue
         g, rows, mask = g[keep], rows[keep], mask[keep]
         n = len(rows)
         gt = targets.agent_future[i, g] - targets.boxes[i, g, None, :2]  # (n,T,2) relative positions
         pred = trajs_rel[i, rows]  # (n,K,T,2)
-        last = (mask.float() * torch.arange(1, t + 1, device=mask.device)).argmax(-1)
+        if cfg.motion_best_mode_at == "final":
+            last = torch.full((n,), t - 1, dtype=torch.long, device=mask.device)
+        else:
+            last = (mask.float() * torch.arange(1, t + 1, device=mask.device)).argmax(-1)
         end_err = torch.linalg.norm(pred[torch.arange(n), :, last] - gt[torch.arange(n), last][:, None], dim=-1)
-        best = end_err.argmin(-1)
+        end_err = torch.where(mask[torch.arange(n), last][:, None], end_err, torch.zeros_like(end_err))
+        best = end_err.detach().argmin(-1)  # ties (an invalid final step): the first mode, as torch.argmin
         chosen = pred[torch.arange(n), best]
         if cfg.trajectory_target == "offsets":
             chosen, gt = step_offsets(chosen), step_offsets(gt)
@@ -156,11 +177,24 @@ def motion_loss(trajs_rel, scores, matches, targets: Targets, cfg: LossConfig):
 
 def planning_imitation(plan: torch.Tensor, ego_future: torch.Tensor, mask: torch.Tensor, target: str = "offsets") -> torch.Tensor:
     """plan, ego_future (B,T,2) positions (m) of the commanded head and the GT; mask (B,T).
-    Mean |diff| over valid (step, coordinate) entries, on per-step offsets (VAD) or positions."""
+    Mean |diff| over valid (step, coordinate) entries, on per-step offsets (VAD) or positions.
+    The ``plan_l1_norm="commanded_valid"`` variant (ours before; VAD: ``planning_imitation_all_heads``)."""
     if target == "offsets":
         plan, ego_future = step_offsets(plan), step_offsets(ego_future)
     m = mask.to(plan.dtype)[..., None]
     return ((plan - ego_future).abs() * m).sum() / (2.0 * m.sum()).clamp(min=1.0)
+
+
+def planning_imitation_all_heads(plan_all: torch.Tensor, ego_future: torch.Tensor, mask: torch.Tensor, command: torch.Tensor, target: str = "offsets") -> torch.Tensor:
+    """plan_all (B,C,T,2) positions (m) of every command head; ego_future (B,T,2); mask (B,T);
+    command (B,) int64. As VAD's ``loss_plan_reg``: L1 against the GT repeated over the heads,
+    weight = one-hot(command) x step mask, mmdet's mean over all B*C*T*2 entries."""
+    if target == "offsets":
+        plan_all, ego_future = step_offsets(plan_all), step_offsets(ego_future)
+    onehot = F.one_hot(command.long(), plan_all.shape[1]).to(plan_all.dtype)  # (B,C)
+    w = onehot[:, :, None, None] * mask.to(plan_all.dtype)[:, None, :, None]  # (B,C,T,1)
+    diff = (plan_all - ego_future[:, None]).abs()
+    return (diff * w).sum() / diff.numel()
 
 
 def masked_step_mean(per_step: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -168,13 +202,47 @@ def masked_step_mean(per_step: torch.Tensor, mask: torch.Tensor) -> torch.Tensor
     return (per_step * m).sum() / m.sum().clamp(min=1.0)
 
 
-def ego_boundary_loss(plan, map_points_m, boundary_score, mask, threshold=0.5, margin=1.0):
-    """plan (B,T,2); map_points_m (B,M,P,2) metres; boundary_score (B,M) in [0,1]; mask (B,T).
-    Per step max(0, margin - distance to the nearest point of a boundary with score >= threshold)."""
+def cross2(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+def segments_intersect(p0, p1, q0, q1) -> torch.Tensor:
+    """Segments p0-p1 and q0-q1 (...,2), broadcast -> (...) bool, as VAD's ``segments_intersect``:
+    both line parameters in [0, 1] (touching counts); parallel or degenerate pairs never do."""
+    d1, d2, w = p1 - p0, q1 - q0, q0 - p0
+    det = cross2(d1, d2)
+    safe = torch.where(det == 0, torch.ones_like(det), det)
+    t1, t2 = cross2(w, d2) / safe, cross2(w, d1) / safe
+    return (det != 0) & (t1 >= 0) & (t1 <= 1) & (t2 >= 0) & (t2 <= 1)
+
+
+@torch.no_grad()
+def boundary_crossed(plan, map_points_m, keep) -> torch.Tensor:
+    """plan (B,T,2); map_points_m (B,M,P,2); keep (B,M) bool (the boundaries in use) -> (B,T) bool,
+    True from the first step on whose segment (from the previous step; from the origin for the
+    first) intersects a segment of the boundary nearest to that step's position (VAD's
+    ``plan_map_bound_loss``: only that nearest instance is tested)."""
+    b, t, _ = plan.shape
     dist = torch.linalg.norm(plan[:, :, None, None, :] - map_points_m[:, None], dim=-1)  # (B,T,M,P)
-    keep = (boundary_score >= threshold)[:, None, :, None]
-    nearest = dist.masked_fill(~keep, float("inf")).flatten(2).min(-1)[0]  # (B,T)
-    return masked_step_mean(F.relu(margin - nearest), mask)
+    dist = dist.masked_fill(~keep[:, None, :, None], float("inf")).min(-1)[0]  # (B,T,M)
+    nearest = map_points_m[torch.arange(b, device=plan.device)[:, None], dist.argmin(-1)]  # (B,T,P,2)
+    start = torch.cat([torch.zeros_like(plan[:, :1]), plan[:, :-1]], 1)
+    hit = segments_intersect(start[:, :, None], plan[:, :, None], nearest[:, :, :-1], nearest[:, :, 1:]).any(-1)
+    hit &= keep.any(-1)[:, None]
+    return hit.cummax(1)[0]
+
+
+def ego_boundary_loss(plan, map_points_m, boundary_score, mask, threshold=0.5, margin=1.0, crossing_rule=True):
+    """plan (B,T,2); map_points_m (B,M,P,2) metres; boundary_score (B,M) in [0,1]; mask (B,T).
+    Per step max(0, margin - distance to the nearest point of a boundary with score >= threshold);
+    with ``crossing_rule`` 0 from the step on where the plan crosses a boundary (``boundary_crossed``)."""
+    keep = boundary_score >= threshold
+    dist = torch.linalg.norm(plan[:, :, None, None, :] - map_points_m[:, None], dim=-1)  # (B,T,M,P)
+    nearest = dist.masked_fill(~keep[:, None, :, None], float("inf")).flatten(2).min(-1)[0]  # (B,T)
+    per_step = F.relu(margin - nearest)
+    if crossing_rule:
+        per_step = per_step.masked_fill(boundary_crossed(plan.detach(), map_points_m.detach(), keep), 0.0)
+    return masked_step_mean(per_step, mask)
 
 
 def ego_agent_collision_loss(plan, agent_trajs, agent_is_vehicle, mask, radius=3.0, x_thresh=1.5, y_thresh=3.0):
@@ -185,7 +253,7 @@ def ego_agent_collision_loss(plan, agent_trajs, agent_is_vehicle, mask, radius=3
     and the smallest |dy| give max(0, x_thresh - min|dx|) and max(0, y_thresh - min|dy|); the
     loss is the mean over valid (step, axis) entries (so a step's term is their average)."""
     delta = (plan[:, None] - agent_trajs).abs()  # (B,Q,T,2)
-    close = (torch.linalg.norm(plan[:, None] - agent_trajs, dim=-1) < radius) & agent_is_vehicle[:, :, None]
+    close = (torch.linalg.norm(plan[:, None] - agent_trajs, dim=-1) <= radius) & agent_is_vehicle[:, :, None]
     far = torch.full_like(delta, 1e6)
     nearest = torch.where(close[..., None], delta, far).min(1)[0]  # (B,T,2)
     pen = torch.stack([F.relu(x_thresh - nearest[..., 0]), F.relu(y_thresh - nearest[..., 1])], -1)
@@ -204,8 +272,8 @@ def ego_lane_direction_loss(plan, map_points_m, divider_score, mask, threshold=0
     As VAD's ``plan_map_dir_loss``: the plan's heading at step t is that of pos_t -> pos_t+1 (the
     last step repeats the one before); the lane's is that of the nearest divider point (score >=
     threshold) to its next point. Per step |heading difference| folded to [0, pi/2], counted only
-    where that point lies within ``radius``; 0 for a plan whose whole path is shorter than
-    ``static_m`` (a standing car has no heading). Mean over valid (sample, step)."""
+    where that point lies within ``radius`` (inclusive, as VAD); 0 for a plan whose whole path is
+    shorter than ``static_m`` (a standing car has no heading). Mean over valid (sample, step)."""
     b, t, _ = plan.shape
     step = plan[:, 1:] - plan[:, :-1]
     step = torch.cat([step, step[:, -1:]], 1)  # (B,T,2)
@@ -220,12 +288,40 @@ def ego_lane_direction_loss(plan, map_points_m, divider_score, mask, threshold=0
     nearest, idx = dist.masked_fill(~keep, float("inf")).flatten(2).min(-1)  # (B,T)
     lane = yaw_lane.flatten(1).gather(1, idx)
     moving = torch.linalg.norm(plan[:, -1] - plan[:, 0], dim=-1) >= static_m  # (B,)
-    near = (nearest < radius) & moving[:, None] & ~degenerate
+    near = (nearest <= radius) & moving[:, None] & ~degenerate
     per_step = wrap_half_pi(yaw_plan - lane) * near.to(plan.dtype)
     return masked_step_mean(per_step, mask)
 
 
 # ---------------------------------------------------------------- all together
+def class_indices(classes) -> tuple[int, ...]:
+    """Detection class names or indices (also as text: "0") -> indices into ``geometry.DETECTION_CLASSES``."""
+    return tuple(DETECTION_CLASSES.index(c) if isinstance(c, str) and not c.isdigit() else int(c) for c in classes)
+
+
+def constraint_inputs(outputs, cfg: LossConfig) -> dict[str, torch.Tensor]:
+    """What the constraint losses read from the final layer: map points in metres (B,M,P,2) and
+    probabilities (B,M,3); each agent's most likely trajectory (B,Q,T,2) metres, the detected
+    centre plus its relative mode; ``vehicle`` (B,Q) bool, a predicted ``cfg.collision_classes``
+    with score >= threshold. Scores, thresholds and argmaxes carry no gradient; the points and
+    trajectories do, into the map, box and motion heads, unless ``constraint_detach_perception``
+    (VAD: no detach, ``PlanMapBoundLoss(perception_detach=False)``; ``loss_planning`` passes the
+    live ``all_bbox_preds[-1][..., :2]`` and ``all_traj_preds[-1]``)."""
+    detach = cfg.constraint_detach_perception
+    map_pts = outputs.map_points[-1].detach() if detach else outputs.map_points[-1]
+    centre = outputs.det_boxes[-1][..., :2]
+    rel = outputs.motion_trajs_rel
+    if detach:
+        centre, rel = centre.detach(), rel.detach()
+    score, label = outputs.det_logits[-1].detach().sigmoid().max(-1)
+    vehicle = torch.isin(label, torch.tensor(class_indices(cfg.collision_classes), device=label.device))
+    vehicle &= score >= cfg.constraint_score_threshold
+    best_mode = outputs.motion_scores.detach().argmax(-1)  # (B,Q)
+    rel = rel.gather(2, best_mode[:, :, None, None, None].expand(-1, -1, 1, *rel.shape[3:])).squeeze(2)
+    return {"map_m": denormalize_xy(map_pts), "map_prob": outputs.map_logits[-1].detach().sigmoid(),
+            "agent_traj": centre[:, :, None, :] + rel, "vehicle": vehicle}
+
+
 def vad_loss(outputs, targets: Targets, cfg: LossConfig) -> dict[str, torch.Tensor]:
     """Every weighted term by name, plus "total" (a scalar)."""
     dev = outputs.det_logits.device
@@ -236,7 +332,7 @@ def vad_loss(outputs, targets: Targets, cfg: LossConfig) -> dict[str, torch.Tens
         cls, box, last_matches = detection_layer_loss(outputs.det_logits[l], outputs.det_boxes[l], targets, cfg)
         terms["det_cls"] = terms["det_cls"] + cfg.det_cls * cls
         terms["det_box"] = terms["det_box"] + cfg.det_box * box
-    gts = map_targets(targets)
+    gts = map_targets(targets, cfg.map_polygon_both_directions)
     for l in range(outputs.map_logits.shape[0]):
         cls, pts, dirn = map_layer_loss(outputs.map_logits[l], outputs.map_points[l], gts, cfg)
         terms["map_cls"] = terms["map_cls"] + cfg.map_cls * cls
@@ -248,20 +344,14 @@ def vad_loss(outputs, targets: Targets, cfg: LossConfig) -> dict[str, torch.Tens
 
     mask = targets.ego_future_mask.to(dev)
     plan = outputs.plan
-    terms["plan_imitation"] = cfg.plan_imitation * planning_imitation(plan, targets.ego_future, mask, cfg.trajectory_target)
-    map_m = denormalize_xy(outputs.map_points[-1].detach())
-    map_prob = outputs.map_logits[-1].detach().sigmoid()
-    terms["plan_boundary"] = cfg.plan_boundary * ego_boundary_loss(plan, map_m, map_prob[..., BOUNDARY], mask, cfg.constraint_score_threshold, cfg.boundary_margin_m)
-    det_prob = outputs.det_logits[-1].detach().sigmoid()
-    score, label = det_prob.max(-1)
-    vehicle = torch.zeros_like(label, dtype=torch.bool)
-    for c in VEHICLE_CLASSES:
-        vehicle |= label == c
-    vehicle &= score >= cfg.constraint_score_threshold
-    best_mode = outputs.motion_scores.detach().argmax(-1)  # (B,Q)
-    trajs = outputs.motion_trajs.detach()
-    agent_traj = trajs.gather(2, best_mode[:, :, None, None, None].expand(-1, -1, 1, *trajs.shape[3:])).squeeze(2)
-    terms["plan_collision"] = cfg.plan_collision * ego_agent_collision_loss(plan, agent_traj, vehicle, mask, cfg.collision_radius_m, cfg.collision_x_m, cfg.collision_y_m)
-    terms["plan_lane_dir"] = cfg.plan_lane_dir * ego_lane_direction_loss(plan, map_m, map_prob[..., DIVIDER], mask, cfg.constraint_score_threshold, cfg.lane_radius_m)
+    if cfg.plan_l1_norm == "all_heads":
+        imitation = planning_imitation_all_heads(outputs.plan_all, targets.ego_future, mask, outputs.command, cfg.trajectory_target)
+    else:
+        imitation = planning_imitation(plan, targets.ego_future, mask, cfg.trajectory_target)
+    terms["plan_imitation"] = cfg.plan_imitation * imitation
+    c = constraint_inputs(outputs, cfg)
+    terms["plan_boundary"] = cfg.plan_boundary * ego_boundary_loss(plan, c["map_m"], c["map_prob"][..., BOUNDARY], mask, cfg.constraint_score_threshold, cfg.boundary_margin_m, cfg.boundary_crossing_rule)
+    terms["plan_collision"] = cfg.plan_collision * ego_agent_collision_loss(plan, c["agent_traj"], c["vehicle"], mask, cfg.collision_radius_m, cfg.collision_x_m, cfg.collision_y_m)
+    terms["plan_lane_dir"] = cfg.plan_lane_dir * ego_lane_direction_loss(plan, c["map_m"], c["map_prob"][..., DIVIDER], mask, cfg.constraint_score_threshold, cfg.lane_radius_m)
     terms["total"] = sum(terms.values())
     return terms

@@ -4,7 +4,9 @@ Detection cost (VAD / BEVFormer ``HungarianAssigner3D``): ``cls_w * focal_cost +
 the L1 runs over the first 8 dims of the box code (cx, cy, log w, log l, cz, log h, sin, cos).
 Map cost (VAD ``MapHungarianAssigner3D``): ``cls_w * focal_cost + pts_w * min over GT orders of
 the L1 distance between the flattened normalised points`` (summed over the P x 2 values); the
-order achieving the minimum is the one the point losses use.
+order achieving the minimum is the one the point losses use. The GT orders follow VAD-tiny's
+``map_gt_shift_pts_pattern='v2'``: an open polyline in its two directions, a polygon in its
+P-1 cyclic shifts, one direction (``padded_orders``).
 
 Focal cost (mmdet ``FocalLossCost``), p = sigmoid(logit) of the GT class:
   pos = -log(p + eps) * alpha * (1 - p)^gamma, neg = -log(1 - p + eps) * (1 - alpha) * p^gamma,
@@ -47,22 +49,23 @@ def match_detection(logits, box_code, gt_labels, gt_code, cls_weight=2.0, box_we
     return hungarian(cost)
 
 
-def order_indices(p: int, closed: bool) -> torch.Tensor:
+def order_indices(p: int, closed: bool, both_directions: bool = False) -> torch.Tensor:
     """Point index tables (O,P) of the equivalent orders of a P-point polyline.
 
     Open: the two directions (O = 2). Closed (first == last point): every cyclic shift of the
-    P-1 distinct points, closed again, in both directions (O = 2(P-1), as MapTR).
+    P-1 distinct points, closed again, in the stored direction only (O = P-1, VAD's
+    ``shift_fixed_num_sampled_points_v2``); ``both_directions`` adds the reversed ring's shifts
+    (O = 2(P-1), MapTR v0's polygon rule, our former default). Row 0 is the identity; row s of a
+    ring is its roll by s to the right (point i takes point (i - s) mod (P-1)).
     """
     base = torch.arange(p)
     if not closed:
         return torch.stack([base, base.flip(0)])
-    ring = torch.arange(p - 1)
-    rows = []
-    for direction in (ring, ring.flip(0)):
-        for shift in range(p - 1):
-            rolled = torch.roll(direction, -shift)
-            rows.append(torch.cat([rolled, rolled[:1]]))
-    return torch.stack(rows)
+    n = p - 1
+    ring = (torch.arange(n)[None, :] - torch.arange(n)[:, None]) % n  # (n shifts, n points)
+    if both_directions:
+        ring = torch.cat([ring, ring.flip(1)])
+    return torch.cat([ring, ring[:, :1]], 1)
 
 
 def is_closed(polylines: torch.Tensor, closed_tol: float = CLOSED_TOL_M) -> torch.Tensor:
@@ -70,21 +73,28 @@ def is_closed(polylines: torch.Tensor, closed_tol: float = CLOSED_TOL_M) -> torc
     return torch.linalg.norm(polylines[..., 0, :] - polylines[..., -1, :], dim=-1) <= closed_tol
 
 
-def polyline_orders(points: np.ndarray | torch.Tensor, closed_tol: float = CLOSED_TOL_M) -> torch.Tensor:
+def polyline_orders(points: np.ndarray | torch.Tensor, closed_tol: float = CLOSED_TOL_M, both_directions: bool = False) -> torch.Tensor:
     """Equivalent point orders of one GT polyline (P,2) -> (O,P,2) (see ``order_indices``)."""
     pts = torch.as_tensor(points)
-    return pts[order_indices(pts.shape[0], bool(is_closed(pts, closed_tol)))]
+    return pts[order_indices(pts.shape[0], bool(is_closed(pts, closed_tol)), both_directions)]
 
 
-def padded_orders(polylines: torch.Tensor, closed_tol: float = CLOSED_TOL_M) -> tuple[torch.Tensor, torch.Tensor]:
-    """polylines (G,P,2) -> orders (G,O,P,2), valid (G,O) bool. O = 2(P-1) when any polyline is
-    closed, else 2; an open polyline's extra slots repeat its first order and are marked invalid."""
+def padded_orders(polylines: torch.Tensor, closed_tol: float = CLOSED_TOL_M, both_directions: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+    """polylines (G,P,2) -> orders (G,O,P,2), valid (G,O) bool. O = P-1 (19 for P = 20, as VAD's
+    v2 targets; 2(P-1) with ``both_directions``) when any polyline is closed, else 2; an open
+    polyline's extra slots repeat its first order and are marked invalid (VAD pads them with
+    -10000, which no prediction can match).
+
+    VAD's v2 shifts a polygon's *original* vertices and resamples each shifted ring (a random 19
+    of the shifts when it has more than 19 vertices); our sample contract keeps only the 20
+    evenly resampled points, whose 19 shifts are the even resamplings starting at each of them.
+    """
     g, p = polylines.shape[:2]
     closed = is_closed(polylines, closed_tol)
     if not bool(closed.any()):
         idx = order_indices(p, False).to(polylines.device)
         return polylines[:, idx], torch.ones(g, 2, dtype=torch.bool, device=polylines.device)
-    closed_idx = order_indices(p, True).to(polylines.device)  # (O,P)
+    closed_idx = order_indices(p, True, both_directions).to(polylines.device)  # (O,P)
     o = closed_idx.shape[0]
     open_idx = torch.arange(p, device=polylines.device).expand(o, p).clone()
     open_idx[1] = open_idx[1].flip(0)
