@@ -189,7 +189,11 @@ def test_tiny_parameters_by_stage():
 
 
 def test_frozen_backbone_stages():
-    model = VAD(with_changes(model_preset("smoke"), bev_encoder="camera", backbone="resnet50", image_h=64, image_w=64))
+    # VAD's freezing applies to an ImageNet backbone (backbone_weights set; the file is not read
+    # here, as when a checkpoint follows); a random one trains everything (test_backbone_weights.py)
+    cfg = with_changes(model_preset("smoke"), bev_encoder="camera", backbone="resnet50", image_h=64, image_w=64,
+                       backbone_weights="resnet50-0676ba61.pth")
+    model = VAD(cfg, load_backbone_weights=False)
     frozen = [n for n, p in model.backbone.named_parameters() if not p.requires_grad]
     assert any(n.startswith("conv1") for n in frozen) and any(n.startswith("layer1.") for n in frozen)
     later = [p for n, p in model.backbone.named_parameters() if n.startswith(("layer2.", "layer3.", "layer4.")) and ".conv" in n]

@@ -7,15 +7,17 @@ import torch
 from causalvad.config import RunConfig
 
 
-def build_model(cfg: RunConfig, dictionary=None) -> torch.nn.Module:
+def build_model(cfg: RunConfig, dictionary=None, load_backbone_weights: bool = True) -> torch.nn.Module:
     """VAD from ``cfg.model``; with ``cfg.scis.mode`` != none, PDM/IDM from ``dictionary`` at the sites.
 
     ``dictionary`` may be None for a SCIS model whose weights (dictionary buffers included) come
     from a checkpoint next: a zero dictionary of the configured sizes holds their place.
+    ``load_backbone_weights`` False: a checkpoint's state dict follows, so ``model.backbone_weights``
+    (the ImageNet file) is not read and need not exist (the architecture is the same).
     """
     from causalvad.model.vad import VAD
 
-    model = VAD(cfg.model)
+    model = VAD(cfg.model, load_backbone_weights=load_backbone_weights)
     if cfg.scis.mode != "none":
         from causalvad.scis.attach import attach_scis
         from causalvad.scis.dictionary import ConfounderDictionary

@@ -15,13 +15,14 @@ points are), so those decoders learn from their own losses only through the quer
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import torch
 from torch import nn
 
 from causalvad.data.batch import Inputs
-from causalvad.model.backbone import build_backbone
+from causalvad.model.backbone import build_backbone, load_resnet50_weights
 from causalvad.model.bev_camera import CameraBEVEncoder, preprocess_images
 from causalvad.model.bev_raster import RasterBEVEncoder
 from causalvad.model.config import ModelConfig
@@ -33,6 +34,8 @@ from causalvad.model.neck import FPN1
 from causalvad.model.planning import PlanningDecoder
 from causalvad.model.predictions import Predictions, decode  # noqa: F401  (re-exported)
 from causalvad.model.sites import Sites
+
+log = logging.getLogger(__name__)
 
 STAGES = ("backbone", "neck", "bev_encoder", "detection", "map_decoder", "motion", "planning", "sites")
 
@@ -93,12 +96,26 @@ def check_inputs(inputs: Inputs, cfg: ModelConfig) -> None:
 
 
 class VAD(nn.Module):
-    def __init__(self, cfg: ModelConfig):
+    """The planner ``cfg`` describes. ``load_backbone_weights``: read ``cfg.backbone_weights``
+    (ImageNet ResNet-50) into the backbone now, or, without that file, say once that the ResNet
+    starts random. Pass False when a checkpoint's state dict is loaded next: the architecture
+    (and its freezing) is the same, the file need not exist, and nothing is said."""
+
+    def __init__(self, cfg: ModelConfig, load_backbone_weights: bool = True):
         super().__init__()
         self.cfg = cfg.validate()
         self.embed_dim = cfg.embed_dim
         if cfg.bev_encoder == "camera":
-            self.backbone = build_backbone(cfg.backbone, cfg.frozen_stages, cfg.frozen_bn, cfg.small_cnn_width)
+            pretrained = bool(cfg.backbone_weights)
+            self.backbone = build_backbone(cfg.backbone, cfg.frozen_stages, cfg.frozen_bn, cfg.small_cnn_width, pretrained)
+            if load_backbone_weights and pretrained:
+                load_resnet50_weights(self.backbone, cfg.backbone_weights)
+                log.info("backbone: ImageNet ResNet-50 weights from %s (BatchNorm norm_eval=%s, frozen_stages=%d)",
+                         cfg.backbone_weights, cfg.frozen_bn, cfg.frozen_stages)
+            elif load_backbone_weights and cfg.backbone == "resnet50":
+                log.warning("backbone: the ResNet-50 starts from random weights and trains every layer with ordinary "
+                            "BatchNorm (VAD-tiny starts from ImageNet: set model.backbone_weights=PATH to torchvision's "
+                            "resnet50-0676ba61.pth)")
             self.neck = FPN1(self.backbone.out_channels, cfg.embed_dim)
             self.bev_encoder = CameraBEVEncoder(cfg)
         else:
@@ -110,14 +127,16 @@ class VAD(nn.Module):
         self.motion = MotionDecoder(cfg)
         self.planning = PlanningDecoder(cfg)
         self.sites = Sites()
-        # Only the camera encoder attends to the previous BEV; inference feeds it frame by frame.
-        self.temporal = cfg.bev_encoder == "camera"
+        # The camera encoder attends to the previous BEV, the raster one fuses it when raster_temporal:
+        # inference feeds it frame by frame, training through the queue (engine/temporal_queue.py).
+        self.temporal = cfg.bev_encoder == "camera" or cfg.raster_temporal
 
     def encode_bev(self, inputs: Inputs, prev_bev: torch.Tensor | None) -> torch.Tensor:
-        """Inputs -> BEV (B,H*W,D)."""
+        """Inputs -> BEV (B,H*W,D). A temporal encoder uses ``prev_bev`` (B,H*W,D) except for the
+        samples whose ``inputs.scene_start`` is True, which get exactly the no-previous-BEV result."""
         cfg = self.cfg
         if cfg.bev_encoder == "raster":
-            return self.bev_encoder(inputs.raster.float(), inputs.can_bus.float(), prev_bev)
+            return self.bev_encoder(inputs.raster.float(), inputs.can_bus.float(), prev_bev, inputs.scene_start)
         b, n = inputs.images.shape[:2]
         x, intrinsics = preprocess_images(inputs.images, inputs.intrinsics.float(), (cfg.image_h, cfg.image_w), cfg.image_mean, cfg.image_std, cfg.image_bgr)
         feats = self.neck(self.backbone(x))
@@ -143,10 +162,13 @@ class VAD(nn.Module):
         objects, map_elements = det.queries[-1], mp.element_queries[-1]
         agent_xy = det.reference[..., :2]  # (B,Q,2) normalised, detached
         map_points = mp.points[-1].detach()
-        motion = self.motion(self.sites.objects_before_motion(objects), self.sites.map_before_motion(map_elements), agent_xy, map_points)
+        # key selection reads the final (post-site) scores, detached, as VAD's
+        agent_scores, map_scores = det_final.detach().sigmoid().max(-1)[0], map_final.detach().sigmoid().max(-1)[0]
+        motion = self.motion(self.sites.objects_before_motion(objects), self.sites.map_before_motion(map_elements), agent_xy, map_points, map_scores)
 
         agents = self.sites.agents_before_planning(motion.agent_features)
-        plan = self.planning(agents, agent_xy, self.sites.map_before_planning(map_elements), map_points, inputs.command, inputs.ego_status.float())
+        plan = self.planning(agents, agent_xy, self.sites.map_before_planning(map_elements), map_points, inputs.command,
+                             inputs.ego_status.float(), agent_scores, map_scores)
 
         centre = det.boxes[-1][..., :2].detach()
         return VADOutputs(
