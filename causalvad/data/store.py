@@ -278,6 +278,7 @@ class Store(Sequence):
         self._counts = counts
         self._starts = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
         self._cache: OrderedDict[int, list[DrivingSample]] = OrderedDict()
+        self._frame_index: tuple[np.ndarray, np.ndarray] | None = None
         self.cache_shards = max(1, cache_shards)
 
     def __len__(self) -> int:
@@ -322,10 +323,28 @@ class Store(Sequence):
         for shard in range(len(self._files)):
             yield from self._load_shard(shard)
 
+    def frame_index(self) -> tuple[np.ndarray, np.ndarray]:
+        """(scene (len,) str, timestamp (len,) float64) of every sample, in store order. Reads only
+        those two arrays of each shard (an npz member is decompressed on its own), never the sensors."""
+        if self._frame_index is None:
+            scenes, stamps = [], []
+            for shard, path in enumerate(self._files):
+                try:
+                    with np.load(path, allow_pickle=False) as npz:
+                        scenes.append(npz["scene"])
+                        stamps.append(npz["timestamp"].astype(np.float64))
+                except (zipfile.BadZipFile, zlib.error, ValueError, KeyError, OSError, EOFError) as e:
+                    raise StoreError(f"shard {path} cannot be read ({type(e).__name__}: {e}); regenerate the split") from None
+                if len(scenes[-1]) != self._counts[shard] or len(stamps[-1]) != self._counts[shard]:
+                    raise StoreError(f"shard {path} lists {len(scenes[-1])} scenes for {self._counts[shard]} samples "
+                                     f"(field 'shards.{shard}.num_samples' of {path.parent}/manifest.json); regenerate the split")
+            self._frame_index = (np.concatenate(scenes).astype(np.str_), np.concatenate(stamps))
+        return self._frame_index
+
     def scene_starts(self) -> np.ndarray:
         """(len,) bool: sample i is the first of its scene (scenes are consecutive in a store)."""
-        scenes = [s.scene for s in self]
-        return np.array([i == 0 or scenes[i] != scenes[i - 1] for i in range(len(scenes))], dtype=bool)
+        scenes = self.frame_index()[0]
+        return np.concatenate([[True], scenes[1:] != scenes[:-1]]).astype(bool) if len(scenes) else np.zeros(0, bool)
 
 
 def open_store(root, split: str, verify: bool = True) -> Store:

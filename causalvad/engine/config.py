@@ -11,8 +11,18 @@ class TrainConfig:
     """AdamW lr 2e-4, weight decay 0.01, grad clip 35, cosine schedule with linear warm-up (VAD).
 
     ``max_steps`` > 0 overrides ``epochs``. ``val_every_epochs``: a val pass (loss and plan L2)
-    after every N epochs picks ``best.pt``. ``checkpoint_every_steps`` bounds the work lost to an
-    interruption. ``threads`` 0 leaves torch's default.
+    after every N epochs and at the end, written to the log and TensorBoard only: it never
+    chooses a checkpoint. ``checkpoint_every_steps`` bounds the work lost to an interruption.
+    ``threads`` 0 leaves torch's default.
+
+    Checkpoint protocol (engine/selection.py). The checkpoint every command scores by default is
+    the final one, ``last.pt`` (VAD reports the last epoch). ``select_on``:
+      none           (default) no model selection; no other checkpoint is written.
+      train_holdout  ``holdout_fraction`` of the train split's *scenes* (whole scenes, drawn
+                     from ``seed``) is held out of the training sampler and scored by plan L2
+                     at every val pass; the best so far is ``selected.pt``. The held-out scene
+                     list is recorded in every checkpoint and in summary.json. Selection never
+                     looks at val or any split a command scores.
     """
 
     epochs: int = 60
@@ -33,9 +43,18 @@ class TrainConfig:
     threads: int = 0
     device: str = "auto"  # auto | cpu | cuda
     ego_dropout: float = 0.0  # probability of zeroing a sample's ego status in training (engine/ego_dropout.py)
+    # VAD's queue: a temporal model trains on each frame with the previous BEV chained, without
+    # gradient, over the up to queue_length-1 frames before it in its scene (engine/temporal_queue.py);
+    # 1 = no history. Inert (no cost) for a model that reads no previous BEV.
+    queue_length: int = 3
+    select_on: str = "none"  # none | train_holdout (see the checkpoint protocol above)
+    holdout_fraction: float = 0.05  # share of the train scenes held out when select_on=train_holdout
 
 
-_POSITIVE_INTS = ("batch_size", "log_every_steps", "val_every_epochs", "checkpoint_every_steps")
+SELECT_ON = ("none", "train_holdout")
+
+
+_POSITIVE_INTS = ("batch_size", "log_every_steps", "val_every_epochs", "checkpoint_every_steps", "queue_length")
 _NON_NEGATIVE_INTS = ("max_steps", "warmup_steps", "max_val_samples", "threads", "seed")
 _FLAGS = {"epochs": "--epochs", "max_steps": "--max-steps"}
 
@@ -68,16 +87,25 @@ def check_train_config(cfg: TrainConfig) -> None:
         bad("ego_dropout", "a probability in [0, 1]")
     if cfg.device not in ("auto", "cpu", "cuda"):
         bad("device", "auto, cpu or cuda")
+    if cfg.select_on not in SELECT_ON:
+        bad("select_on", "none (report the final checkpoint, no selection) or train_holdout (select on scenes "
+                         "held out of train); selecting on val or any scored split is not offered")
+    if not (isinstance(cfg.holdout_fraction, (int, float)) and 0.0 < cfg.holdout_fraction < 1.0):
+        bad("holdout_fraction", "a fraction in (0, 1) of the train scenes, e.g. 0.05")
 
 
 def train_preset(name: str) -> TrainConfig:
     presets = {
         # smoke: a handful of steps, for tests
         "smoke": TrainConfig(epochs=1, max_steps=4, batch_size=2, warmup_steps=2, log_every_steps=1, checkpoint_every_steps=2),
-        # nano: the embedded default; sized so the baseline trains in about 10 minutes on 2 cores
-        "nano": TrainConfig(epochs=3, batch_size=8, warmup_steps=100, log_every_steps=10, checkpoint_every_steps=200, max_val_samples=500),
-        # tiny: VAD-tiny's schedule (8 GPUs x batch 1 in the paper; set batch_size per GPU)
-        "tiny": TrainConfig(epochs=60, batch_size=1, warmup_steps=500),
+        # nano: the embedded default; sized so the baseline trains in about 10 minutes on 2 cores.
+        # queue_length 3 costs nothing with nano's raster encoder (not temporal); with
+        # model.raster_temporal=true it costs ~+22% per step at batch 8 on one thread (~+13% for 2:
+        # most of it is the fusion itself), and 3 keeps the trained-on previous BEV itself fused.
+        "nano": TrainConfig(epochs=3, batch_size=8, warmup_steps=100, log_every_steps=10, checkpoint_every_steps=200, max_val_samples=500,
+                            queue_length=3),
+        # tiny: VAD-tiny's schedule (8 GPUs x batch 1 in the paper; set batch_size per GPU); VAD-tiny's queue_length=3
+        "tiny": TrainConfig(epochs=60, batch_size=1, warmup_steps=500, queue_length=3),
     }
     if name not in presets:
         raise ValueError(f"unknown train preset {name!r}; presets: {', '.join(presets)}")

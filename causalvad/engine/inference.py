@@ -42,7 +42,7 @@ def load_trained(checkpoint, device: str = "cpu"):
     """(model in eval mode, its RunConfig, the checkpoint dict) from a run folder or .pt file."""
     state = load_checkpoint(checkpoint)
     cfg = config_from_checkpoint(state)
-    model = build_model(cfg)
+    model = build_model(cfg, load_backbone_weights=False)  # the checkpoint holds the backbone too
     load_model_state(model, state["model"], state["path"])
     model.to(device).eval()
     return model, cfg, state

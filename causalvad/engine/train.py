@@ -2,7 +2,9 @@
 
 Data order depends only on (seed, epoch) through DistributedSampler; the torch RNG state (the
 dropout masks) is saved in every checkpoint; so ``--resume`` from ``last.pt`` replays exactly
-what an uninterrupted run would have done.
+what an uninterrupted run would have done. A temporal model (``VAD.temporal``) trains with VAD's
+queue: each frame gets the previous BEV chained without gradient over the ``train.queue_length``-1
+frames before it in its scene (engine/temporal_queue.py).
 """
 
 from __future__ import annotations
@@ -32,6 +34,8 @@ from causalvad.engine.config import check_train_config
 from causalvad.engine.ego_dropout import drop_ego_status, ego_dropout_mask
 from causalvad.engine.resume import check_resumed_dictionary, decide_resume, prepare_dictionary
 from causalvad.engine.schedule import lr_factor
+from causalvad.engine.selection import SELECTED_NAME, IndexSampler, prepare_selection, score_holdout
+from causalvad.engine.temporal_queue import TemporalQueue
 
 
 class NonFiniteLossError(RuntimeError):
@@ -135,16 +139,20 @@ def _param_checksum(model: torch.nn.Module) -> float:
 
 
 def evaluate_loss(model, store, cfg: RunConfig, device) -> dict:
-    """Mean val loss terms and the mean L2 (m) of the commanded plan over valid future steps."""
+    """Mean val loss terms and the mean L2 (m) of the commanded plan over valid future steps.
+    A temporal model gets its previous BEV from the training queue over ``store`` (temporal_queue.py)."""
     from causalvad.model.vad import vad_loss
 
     model.eval()
     sums: dict[str, float] = {}
-    l2_sum, l2_count, batches = 0.0, 0, 0
+    l2_sum, l2_count, batches, seen = 0.0, 0, 0, 0
+    queue = TemporalQueue(store, cfg.train.queue_length, model)
     with torch.no_grad():
         for batch in sequential_batches(store, cfg.train.batch_size, limit=cfg.train.max_val_samples):
             batch = batch.to(device)
-            outputs = model(batch.inputs)
+            inputs, prev_bev = queue.prepare(model, range(seen, seen + len(batch)), batch.inputs, device)
+            seen += len(batch)
+            outputs = model(inputs, prev_bev=prev_bev)
             for name, value in vad_loss(outputs, batch.targets, cfg.model.loss).items():
                 sums[name] = sums.get(name, 0.0) + float(value)
             mask = batch.targets.ego_future_mask
@@ -173,13 +181,15 @@ def train(cfg: RunConfig, data_dir, out_dir, resume: bool = False, dictionary_pa
     # every input is checked before anything is written into the run folder
     train_store = open_store(data_dir, "train")
     val_store = open_store(data_dir, "val") if (Path(data_dir) / "val").exists() else None
-    from torch.utils.data import DistributedSampler
-
-    sampler = DistributedSampler(range(len(train_store)), num_replicas=info.world_size, rank=info.rank,
-                                 shuffle=True, seed=cfg.train.seed, drop_last=True)
+    # the checkpoint protocol (engine/selection.py): with select_on=train_holdout, whole scenes of
+    # train are held out of the sampler and choose selected.pt; the val pass never chooses anything
+    train_indices, holdout, selection = prepare_selection(cfg.train, train_store)
+    sampler = IndexSampler(train_indices, num_replicas=info.world_size, rank=info.rank,
+                           shuffle=True, seed=cfg.train.seed, drop_last=True)
     steps_per_epoch = len(sampler) // cfg.train.batch_size
     if steps_per_epoch == 0:
-        raise ValueError(f"train split of {data_dir} has {len(train_store)} samples: fewer than one batch of {cfg.train.batch_size} per process (train.batch_size)")
+        held = f" ({len(train_store) - len(train_indices)} held out by train.select_on)" if holdout is not None else ""
+        raise ValueError(f"train split of {data_dir} has {len(train_indices)} training samples{held}: fewer than one batch of {cfg.train.batch_size} per process (train.batch_size)")
     total_steps = cfg.train.max_steps if cfg.train.max_steps > 0 else cfg.train.epochs * steps_per_epoch
     cfg, dictionary, dictionary_record = prepare_dictionary(cfg, dictionary_path)
     asked_resume = resume
@@ -188,14 +198,16 @@ def train(cfg: RunConfig, data_dir, out_dir, resume: bool = False, dictionary_pa
         check_resumed_dictionary(state, dictionary_record, dictionary)
 
     torch.manual_seed(cfg.train.seed)
-    model = build_model(cfg, dictionary).to(info.device)
+    model = build_model(cfg, dictionary, load_backbone_weights=not resume).to(info.device)  # resume: last.pt holds them
     optimizer = torch.optim.AdamW(parameter_groups(model, cfg.train.lr, cfg.train.backbone_lr_mult, cfg.train.weight_decay), lr=cfg.train.lr)
+    queue = TemporalQueue(train_store, cfg.train.queue_length, model)  # VAD's history frames (inert for a non-temporal model)
 
-    step, best_val = 0, math.inf
+    step = 0
     if resume:
         load_model_state(model, state["model"], str(last_path))
         optimizer.load_state_dict(state["optimizer"])
-        step, best_val = int(state["step"]), float(state["best_val"])
+        step = int(state["step"])
+        selection.restore(state, last_path)
         torch.set_rng_state(state["rng"])
         if info.is_main and not asked_resume:
             print(f"{out_dir} holds this run, interrupted at step {step}: resuming it", file=sys.stderr)
@@ -226,7 +238,8 @@ def train(cfg: RunConfig, data_dir, out_dir, resume: bool = False, dictionary_pa
             save_checkpoint(out_dir / name, {
                 "model": model.state_dict(), "optimizer": optimizer.state_dict(), "step": step,
                 "epoch": step // steps_per_epoch, "config": to_dict(cfg), "rng": torch.get_rng_state(),
-                "best_val": best_val, "dictionary": dictionary_record,
+                "dictionary": dictionary_record,
+                "selected_on": cfg.train.select_on if name == SELECTED_NAME else None, "selection": selection.record(),
             })
         if name == "last.pt":
             saved["step"] = step  # what a PeerLostError tells the user --resume continues from
@@ -248,10 +261,12 @@ def train(cfg: RunConfig, data_dir, out_dir, resume: bool = False, dictionary_pa
                 factor = lr_factor(step, total_steps, cfg.train.warmup_steps, cfg.train.warmup_ratio, cfg.train.min_lr_ratio)
                 for group in optimizer.param_groups:
                     group["lr"] = cfg.train.lr * group.get("lr_mult", 1.0) * factor
-                inputs = batch.inputs
+                inputs, dropped = batch.inputs, None
                 if cfg.train.ego_dropout > 0:
-                    inputs = drop_ego_status(inputs, ego_dropout_mask(len(batch), cfg.train.ego_dropout, cfg.train.seed, step).to(info.device))
-                outputs = ddp_model(inputs)
+                    dropped = ego_dropout_mask(len(batch), cfg.train.ego_dropout, cfg.train.seed, step).to(info.device)
+                    inputs = drop_ego_status(inputs, dropped)
+                inputs, prev_bev = queue.prepare(model, chunk, inputs, info.device, dropped)  # no_grad, eval mode
+                outputs = ddp_model(inputs, prev_bev=prev_bev)
                 _check_finite_outputs(outputs, step)
                 terms = vad_loss(outputs, batch.targets, cfg.model.loss)
                 _check_finite(terms, step)
@@ -277,21 +292,25 @@ def train(cfg: RunConfig, data_dir, out_dir, resume: bool = False, dictionary_pa
                                 tb.add_scalar(k, v, step)
                     bar.set_postfix(loss=f"{record['loss/total']:.3f}", sps=f"{speed:.1f}")
                 bar.update(1)
-                if step % cfg.train.checkpoint_every_steps == 0:
+                # at an epoch's end last.pt is written after the val / holdout pass (below), so a
+                # resumed run never skips that pass nor the selection it makes
+                if step % cfg.train.checkpoint_every_steps == 0 and step % steps_per_epoch and step < total_steps:
                     checkpoint("last.pt")
             end_of_epoch = step % steps_per_epoch == 0 or step >= total_steps
-            if end_of_epoch and val_store is not None and info.is_main:
+            if end_of_epoch and (val_store is not None or holdout is not None) and info.is_main:
                 epoch_done = (step - 1) // steps_per_epoch + 1
                 if epoch_done % cfg.train.val_every_epochs == 0 or step >= total_steps:
-                    val = evaluate_loss(model, val_store, cfg, info.device)
-                    log_file.write(json.dumps({"step": step, "epoch": epoch_done, **val}) + "\n")
+                    # val: logged for the curves only; it never chooses a checkpoint
+                    scores = evaluate_loss(model, val_store, cfg, info.device) if val_store is not None else {}
+                    if holdout is not None:
+                        scores.update(score_holdout(model, holdout, cfg, info.device))
+                    log_file.write(json.dumps({"step": step, "epoch": epoch_done, **scores}) + "\n")
                     log_file.flush()
                     if tb is not None:
-                        for k, v in val.items():
+                        for k, v in scores.items():
                             tb.add_scalar(k, v, step)
-                    if val["val/plan_l2"] < best_val:
-                        best_val = val["val/plan_l2"]
-                        checkpoint("best.pt")
+                    if holdout is not None and selection.offer(scores["holdout/plan_l2"], step):
+                        checkpoint(SELECTED_NAME)
             checkpoint("last.pt")
     except RuntimeError as e:
         if info.world_size == 1 or isinstance(e, NonFiniteLossError):
@@ -309,7 +328,7 @@ def train(cfg: RunConfig, data_dir, out_dir, resume: bool = False, dictionary_pa
             tb.close()
 
     summary = {"steps": step, "steps_per_epoch": steps_per_epoch, "world_size": info.world_size,
-               "best_val_plan_l2": best_val if math.isfinite(best_val) else None,
+               "final_checkpoint": "last.pt", "selection": selection.record(),
                "seconds": time.perf_counter() - started, "samples_per_s": samples_seen / max(1e-9, time.perf_counter() - started)}
     checksum = _param_checksum(model)
     if info.world_size > 1:
@@ -320,10 +339,6 @@ def train(cfg: RunConfig, data_dir, out_dir, resume: bool = False, dictionary_pa
     else:
         summary["replica_checksums"] = [checksum]
     if info.is_main:
-        if not (out_dir / "best.pt").exists():
-            import shutil
-
-            shutil.copyfile(last_path, out_dir / "best.pt")
         atomic_write_text(out_dir / "summary.json", json.dumps(summary, indent=1))
     return summary
 

@@ -1,4 +1,5 @@
-"""What both BEV encoders share: the BEV grid, its learned position encoding, the CAN-bus MLP.
+"""What both BEV encoders share: the BEV grid, its learned position encoding, the CAN-bus MLP, and
+the ego-motion warp of the previous BEV into the current ego frame (``align_previous_bev``).
 
 Grid convention (causalvad.geometry): row i at y = Y_MIN + (i + 0.5) * 60 m / H (row 0 rearmost),
 column j at x = X_MIN + (j + 0.5) * 30 m / W. BEV tensors are (B,D,H,W) or flattened (B,H*W,D)
@@ -7,7 +8,10 @@ in row-major order (index i*W + j).
 
 from __future__ import annotations
 
+import math
+
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from causalvad.geometry import X_MAX, X_MIN, Y_MAX, Y_MIN
@@ -55,3 +59,30 @@ class CanBusMLP(nn.Module):
 
     def forward(self, can_bus: torch.Tensor) -> torch.Tensor:
         return self.net(can_bus)
+
+
+def align_previous_bev(prev_bev: torch.Tensor, can_bus: torch.Tensor, h: int, w: int) -> torch.Tensor:
+    """Warp the previous frame's BEV (B,H*W,D) into the current ego frame (B,H*W,D).
+
+    A current cell centre (x, y) lies at global g = p + x*right(yaw) + y*forward(yaw); in the
+    previous ego frame (p - delta, yaw - dyaw) it is at d = delta + x*right + y*forward
+    projected on right/forward of the old yaw. right(a) = (sin a, -cos a), forward(a) = (cos a, sin a).
+    """
+    b, n, d = prev_bev.shape
+    delta = can_bus[:, 0:2]
+    yaw = can_bus[:, 16]
+    yaw_prev = yaw - can_bus[:, 17] * (math.pi / 180.0)
+    xy = bev_grid_xy(h, w, prev_bev.device)  # (HW,2)
+    right = torch.stack([yaw.sin(), -yaw.cos()], -1)  # (B,2)
+    fwd = torch.stack([yaw.cos(), yaw.sin()], -1)
+    g = delta[:, None, :] + xy[None, :, 0:1] * right[:, None, :] + xy[None, :, 1:2] * fwd[:, None, :]  # (B,HW,2)
+    right_p = torch.stack([yaw_prev.sin(), -yaw_prev.cos()], -1)
+    fwd_p = torch.stack([yaw_prev.cos(), yaw_prev.sin()], -1)
+    x_prev = (g * right_p[:, None, :]).sum(-1)
+    y_prev = (g * fwd_p[:, None, :]).sum(-1)
+    u = (x_prev - X_MIN) / (X_MAX - X_MIN)
+    v = (y_prev - Y_MIN) / (Y_MAX - Y_MIN)
+    grid = torch.stack([u, v], -1).view(b, h, w, 2) * 2.0 - 1.0
+    prev_map = prev_bev.transpose(1, 2).reshape(b, d, h, w)
+    out = F.grid_sample(prev_map, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+    return out.flatten(2).transpose(1, 2)

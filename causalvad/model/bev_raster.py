@@ -7,7 +7,19 @@ block doubled the CPU cost for no gain on the nano world), a second 3x3 block, t
 stride-2 blocks, an adaptive average pool to exactly (bev_h, bev_w), then a 3x3 block and a 1x1
 projection to D. The learned position
 encoding and (unless ego_status is "none") the CAN-bus MLP are added, as in the camera encoder.
-A raster encoder has no temporal attention: ``prev_bev`` is accepted and ignored.
+
+Temporal fusion (``ModelConfig.raster_temporal``, off by default): the previous frame's BEV
+(B,H*W,D) is warped into the current ego frame by the ego motion in ``can_bus`` (the camera
+encoder's warp, ``bev_embedding.align_previous_bev``: [0:2] translation since the previous key
+frame, global frame, m; [16] yaw, rad; [17] yaw change, degrees; bilinear ``grid_sample``, zeros
+where the old grid does not cover), concatenated with the current BEV and mixed by a 1x1 conv
+(2D -> D, zero-initialised, so a fresh model starts as the single-frame one) whose output is
+added to the current BEV before the final LayerNorm. With ``prev_bev=None``, or for the samples
+whose ``scene_start`` is True, the output is exactly the single-frame BEV (a ``torch.where``,
+not a multiplication by 0). The warp is geometry only, applied whatever ``ego_status`` says (as
+the camera encoder's). Without ``raster_temporal``, ``prev_bev`` is accepted and ignored.
+Training feeds the previous BEV through VAD's queue (engine/temporal_queue.py), inference frame
+by frame (engine/inference.py, sim/planners.py): ``VAD.temporal`` is True with this option.
 """
 
 from __future__ import annotations
@@ -18,7 +30,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from causalvad.model.bev_embedding import CanBusMLP, LearnedPositionalEncoding
+from causalvad.model.bev_embedding import CanBusMLP, LearnedPositionalEncoding, align_previous_bev
 
 RASTER_HW = (100, 100)  # the world's raster size (causalvad.world), checked at run time
 
@@ -41,14 +53,27 @@ class RasterBEVEncoder(nn.Module):
         self.pos = LearnedPositionalEncoding(d, h, w)
         self.can_bus_mlp = CanBusMLP(d, cfg.can_bus_dim) if cfg.ego_status != "none" else None
         self.norm = nn.LayerNorm(d)
+        self.fuse = nn.Conv2d(2 * d, d, 1) if getattr(cfg, "raster_temporal", False) else None
+        if self.fuse is not None:
+            nn.init.zeros_(self.fuse.weight)
+            nn.init.zeros_(self.fuse.bias)
 
-    def forward(self, raster: torch.Tensor, can_bus: torch.Tensor, prev_bev: torch.Tensor | None = None) -> torch.Tensor:
-        """raster (B,C,H,W) float; can_bus (B,18) -> (B,bev_h*bev_w,D)."""
+    def forward(self, raster: torch.Tensor, can_bus: torch.Tensor, prev_bev: torch.Tensor | None = None,
+                scene_start: torch.Tensor | None = None) -> torch.Tensor:
+        """raster (B,C,H,W) float; can_bus (B,18); prev_bev (B,bev_h*bev_w,D) or None; scene_start
+        (B,) bool or None (all False): where True, prev_bev is not used -> (B,bev_h*bev_w,D)."""
+        h, w = self.cfg.bev_h, self.cfg.bev_w
         x = self.body(raster)
-        if x.shape[-2:] != (self.cfg.bev_h, self.cfg.bev_w):
-            x = F.adaptive_avg_pool2d(x, (self.cfg.bev_h, self.cfg.bev_w))
+        if x.shape[-2:] != (h, w):
+            x = F.adaptive_avg_pool2d(x, (h, w))
         bev = self.head(x).flatten(2).transpose(1, 2)  # (B,HW,D)
         bev = bev + self.pos()[None]
         if self.can_bus_mlp is not None:
             bev = bev + self.can_bus_mlp(can_bus)[:, None, :]
+        if self.fuse is not None and prev_bev is not None:
+            b, n, d = bev.shape
+            aligned = align_previous_bev(prev_bev, can_bus, h, w)
+            both = torch.cat([bev, aligned], -1).transpose(1, 2).reshape(b, 2 * d, h, w)
+            fused = bev + self.fuse(both).flatten(2).transpose(1, 2)
+            bev = fused if scene_start is None else torch.where(scene_start.view(b, 1, 1), bev, fused)
         return self.norm(bev)
