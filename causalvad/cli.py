@@ -52,7 +52,9 @@ def _parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("train", help="train VAD (--scis none) or CausalVAD (--scis both|pdm|idm) from scratch",
                        description="Train a planner. Single process, or `torchrun --nproc_per_node N -m causalvad train ...` "
-                                   "for DDP (gloo on CPU, nccl on GPU). Writes RUN/config.yaml, log.jsonl, tensorboard/, last.pt, best.pt.")
+                                   "for DDP (gloo on CPU, nccl on GPU). Writes RUN/config.yaml, log.jsonl, tensorboard/, last.pt (the final checkpoint, "
+                                   "the one every command scores), summary.json; with train.select_on=train_holdout also "
+                                   "selected.pt, chosen on scenes held out of train.")
     p.add_argument("--data", required=True, help="store folder with train (and val) splits")
     p.add_argument("--out", required=True, help="run folder")
     p.add_argument("--preset", default=None, help="smoke | nano | tiny (model size and schedule; default nano)")
@@ -67,7 +69,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("overrides", nargs="*", help=OVERRIDES_HELP)
 
     p = sub.add_parser("predict", help="run a trained planner over a split and write its predictions (.npz)")
-    p.add_argument("--checkpoint", required=True, help="run folder (its best.pt) or a .pt file")
+    p.add_argument("--checkpoint", required=True, help="run folder (its final last.pt) or a .pt file (e.g. RUN/selected.pt)")
     p.add_argument("--data", required=True)
     p.add_argument("--split", default="val")
     p.add_argument("--out", required=True, help="predictions .npz (arrays documented in the README)")
@@ -208,7 +210,12 @@ def _cmd_predict(args) -> int:
     from causalvad.data.store import open_store
     from causalvad.engine.inference import load_trained, predict, save_predictions
 
-    model, _, _ = load_trained(args.checkpoint)
+    from causalvad.engine.checkpoint import check_scorable, describe_checkpoint
+
+    model, _, state = load_trained(args.checkpoint)
+    check_scorable(state, args.split, "predict")  # its predictions would be scored on the split it was chosen on
+    scored = describe_checkpoint(state)
+    print(f"predicting with {scored['file']} ({scored['chosen']}, step {scored['step']})", file=sys.stderr)
     preds = predict(model, open_store(args.data, args.split), batch_size=args.batch_size, limit=args.limit, progress=not args.quiet)
     save_predictions(args.out, preds)
     print(f"wrote {len(preds['token'])} predictions to {args.out}")

@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 from audit_pairs import braking, smoke_world_and_run, with_crosswalk, write_pair_store
 
 from causalvad.audit.compare import compare_audits, format_comparison
@@ -89,7 +90,10 @@ def test_bad_paths_are_named(world_run_pairs, tmp_path, capsys):
     (tmp_path / "empty-run").mkdir()
     assert main([*base, "--checkpoint", str(tmp_path / "empty-run")]) == 1
     assert "holds no last.pt" in capsys.readouterr().err
-    assert main([*base, "--checkpoint", str(run / "best.pt")]) == 1
+    legacy = torch.load(run / "last.pt", weights_only=True)  # a best.pt as older versions wrote it: chosen on val
+    del legacy["selected_on"], legacy["selection"]
+    torch.save({**legacy, "best_val": 0.5}, tmp_path / "best.pt")
+    assert main([*base, "--checkpoint", str(tmp_path / "best.pt")]) == 1
     assert "best.pt was selected on val" in capsys.readouterr().err
     assert main([*base, "--checkpoint", "expert", "--pairs", str(tmp_path / "no-pairs")]) == 1
     assert "--pairs" in (err := capsys.readouterr().err) and "no-pairs: no such folder" in err

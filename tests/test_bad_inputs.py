@@ -321,9 +321,8 @@ def test_rerunning_the_same_command_resumes_an_interrupted_run(env, tmp_path, ca
     assert all(torch.equal(a["model"][k], b["model"][k]) for k in a["model"])
     assert torch.equal(a["rng"], b["rng"])
     assert all(torch.equal(x, y) for x, y in zip(_tensors(a["optimizer"]), _tensors(b["optimizer"])))
-    best_a = torch.load(tmp_path / "full" / "best.pt", weights_only=True)["model"]
-    best_b = torch.load(tmp_path / "part" / "best.pt", weights_only=True)["model"]
-    assert all(torch.equal(best_a[k], best_b[k]) for k in best_a)
+    assert a["selection"] == b["selection"]  # select_on=none: no selected checkpoint (tests/test_checkpoint_protocol.py)
+    assert not any((tmp_path / run / name).exists() for run in ("full", "part") for name in ("best.pt", "selected.pt"))
     assert _log(tmp_path / "full") == _log(tmp_path / "part")
     # the same options after --resume are accepted; a changed one is refused and named
     assert main([*cmd(tmp_path / "part"), "--resume"]) == 0

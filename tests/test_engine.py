@@ -45,7 +45,8 @@ def test_lr_schedule_warms_up_then_anneals():
 def test_train_writes_run_and_resume_is_bit_for_bit(store_dir, tmp_path):
     full = tmp_path / "full"
     train(_cfg(6), store_dir, full, progress=False)
-    assert {"config.yaml", "log.jsonl", "last.pt", "best.pt", "summary.json"} <= set(os.listdir(full))
+    assert {"config.yaml", "log.jsonl", "last.pt", "summary.json"} <= set(os.listdir(full))
+    assert not {"best.pt", "selected.pt"} & set(os.listdir(full))  # select_on=none: the final checkpoint only
     assert load_run_config(full / "config.yaml").train.max_steps == 6
 
     # the same run, interrupted right after its step-4 checkpoint, then resumed

@@ -50,11 +50,17 @@ def test_every_table_key_is_produced(smoke_run):
         assert {"parameters_M", "latency_ms", "FPS"} <= set(tables["cost"][method])
         assert tables["main"][method]["FPS"] == tables["cost"][method]["FPS"]
     assert tables["meta"]["protocol"] == "stp3" and tables["meta"]["seeds"] == 1
+    # every trained run is scored by its final checkpoint, and each metrics file names it
+    scored = tables["meta"]["checkpoints"]
+    assert set(scored) == {"VAD", "CausalVAD", ORACLE}
+    assert all(r["name"] == "last.pt" and r["chosen"] == "final" for records in scored.values() for r in records)
+    assert json.loads((out / "metrics" / "VAD-s0" / "val.json").read_text())["checkpoint"]["file"].endswith("vad-s0/last.pt")
+    assert not list((out / "runs").glob("*/best.pt")) and not list((out / "runs").glob("*/selected.pt"))
     # the perturbations really reach the planners: constant velocity at x0 stands still
     cv = tables["ego_status"]["ConstantVelocity"]
     assert cv["x0.0"]["L2"]["avg"] > cv["clean"]["L2"]["avg"]
     text = report.read_text()
-    for title in ("Table 1", "Table 3", "Table 4", "Table 5", "Table 6", "Table 7", "stp3"):
+    for title in ("Table 1", "Table 3", "Table 4", "Table 5", "Table 6", "Table 7", "stp3", "Checkpoint scored: **last.pt (final)**"):
         assert title in text
     for figure in ("plans_counterfactual.png", "tsne_ego_queries.png", "training_curves.png", "ego_velocity.png"):
         assert (out / "figures" / figure).stat().st_size > 0

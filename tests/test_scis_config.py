@@ -20,7 +20,7 @@ def test_overrides_and_round_trip_through_a_dict():
 
 @pytest.mark.parametrize("override,needle", [
     ("mode=half", "scis.mode"), ("k=[5, 2]", "scis.k"), ("algorithm=dbscan", "scis.algorithm"),
-    ("collect=matched", "scis.collect"), ("object_threshold=1.5", "scis.object_threshold"),
+    ("collect=everything", "scis.collect"), ("object_threshold=1.5", "scis.object_threshold"),
     ("num_heads=0", "scis.num_heads"),
 ])
 def test_bad_values_name_the_field(override, needle):

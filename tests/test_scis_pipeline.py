@@ -224,3 +224,46 @@ def test_build_dictionary_end_to_end(tmp_path):
     attach_scis(fresh, ConfounderDictionary.load(path), cfg)
     assert torch.equal(fresh.sites.map_before_planning.dictionary, d.Z_a)
     fresh(batches[0])
+
+
+def test_matched_collection_keeps_the_queries_matched_to_ground_truth(tmp_path):
+    """scis.collect=matched on the real smoke VAD: exactly the queries the Hungarian matcher (last
+    layer, the model's loss cost weights) assigns to a box or map element; agents by their object."""
+    from sample_factory import make_sample
+
+    from causalvad.config import run_preset
+    from causalvad.data.batch import collate
+    from causalvad.engine.build import build_model
+    from causalvad.model.box_code import encode_boxes
+    from causalvad.model.losses import map_targets
+    from causalvad.model.matching import match_detection, match_map
+
+    torch.manual_seed(0)
+    cfg = run_preset("smoke")
+    model = build_model(cfg).eval()
+    batches = [collate([make_sample(i, n_boxes=2 + i % 3, n_map=1 + i % 2, seed=b) for i in range(3)]) for b in range(2)]
+    everything = collect_queries(model, batches, SCISConfig(), tmp_path / "all", progress=False)
+    got = collect_queries(model, batches, SCISConfig(collect="matched"), tmp_path / "matched", progress=False)
+    loss = cfg.model.loss
+    keep_o, keep_m = [], []
+    with torch.no_grad():
+        for batch in batches:
+            out, t = model(batch.inputs), batch.targets
+            for i, (labels, orders, valid) in enumerate(map_targets(t)):
+                v = t.box_mask[i]
+                rows, _ = match_detection(out.det_logits[-1][i], out.det_boxes[-1][i], t.labels[i][v],
+                                          encode_boxes(t.boxes[i][v], t.velocities[i][v]), loss.det_match_cls,
+                                          loss.det_match_box, loss.focal_alpha, loss.focal_gamma)
+                keep_o.append(torch.zeros(out.det_logits.shape[2], dtype=torch.bool).index_fill_(0, rows.long(), True))
+                rows, _, _ = match_map(out.map_logits[-1][i], out.map_points[-1][i], labels, orders, valid,
+                                       loss.map_match_cls, loss.map_match_pts, loss.focal_alpha, loss.focal_gamma)
+                keep_m.append(torch.zeros(out.map_logits.shape[2], dtype=torch.bool).index_fill_(0, rows.long(), True))
+    keep_o, keep_m = torch.cat(keep_o).numpy(), torch.cat(keep_m).numpy()
+    assert keep_o.sum() == sum(2 + i % 3 for i in range(3)) * 2  # one query per ground-truth box
+    assert keep_m.sum() == sum(1 + i % 2 for i in range(3)) * 2  # one per map element
+    np.testing.assert_array_equal(got.objects, np.asarray(everything.objects)[keep_o])
+    np.testing.assert_array_equal(got.map, np.asarray(everything.map)[keep_m])
+    np.testing.assert_array_equal(got.agents, np.asarray(everything.agents)[keep_o])
+    assert got.counts["objects_kept"] == int(keep_o.sum()) and got.counts["objects_seen"] == len(keep_o)
+    with pytest.raises(CollectionError, match="no targets"):
+        collect_queries(model, [b.inputs for b in batches], SCISConfig(collect="matched"), tmp_path / "x", progress=False)

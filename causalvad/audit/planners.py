@@ -1,8 +1,10 @@
 """The planners an audit scores: a trained run, the two baselines, and the expert.
 
-  RUN (folder) or RUN/last.pt   a trained VAD / CausalVAD, its *final* checkpoint. Never best.pt:
-                                best.pt is chosen on val, which is one of the splits the audit
-                                scores, so it would flatter the planner.
+  RUN (folder) or RUN/last.pt   a trained VAD / CausalVAD, its *final* checkpoint. RUN/selected.pt
+                                (chosen on a train holdout, train.select_on=train_holdout) only
+                                when named. Never a checkpoint selected on val (a legacy best.pt):
+                                val is one of the splits the audit scores, so it would flatter the
+                                planner (``engine.checkpoint.check_scorable``).
   constant-velocity, ego-mlp    ``eval.evaluate.baseline_predictions`` (the ego-MLP is trained on
                                 the world's train split once and cached beside it).
   expert                        plan = the sample's own ``ego_future``: response error 0, ratio 1,
@@ -52,7 +54,8 @@ class Planner:
 
 
 def resolve_run_checkpoint(spec) -> Path:
-    """A run folder -> its last.pt; a .pt file -> itself (refusing best.pt)."""
+    """A run folder -> its last.pt; a .pt file -> itself (refusing a legacy best.pt by name; a
+    checkpoint whose record says it was selected on val is refused once loaded)."""
     path = Path(spec)
     if not path.exists():
         raise FileNotFoundError(f"--checkpoint {spec}: no such run folder or file; expected a run folder (its last.pt is "
@@ -61,15 +64,16 @@ def resolve_run_checkpoint(spec) -> Path:
         path = path / "last.pt"
         if not path.exists():
             raise FileNotFoundError(f"--checkpoint {spec}: the run folder holds no last.pt (was it trained?); the audit "
-                                    f"scores the final checkpoint, never best.pt")
+                                    f"scores the final checkpoint by default")
     elif path.name == "best.pt":
         raise ValueError(f"--checkpoint {spec}: best.pt was selected on val, a split the audit scores; give the run "
-                         f"folder or its last.pt")
+                         f"folder or its last.pt (or a selected.pt chosen on a train holdout)")
     return path
 
 
 def load_planner(spec: str, data_dir, device: str = "cpu", seed: int = 0) -> Planner:
     """The planner ``spec`` names (see the module doc)."""
+    from causalvad.engine.checkpoint import check_scorable, describe_checkpoint
     from causalvad.engine.inference import load_trained
     from causalvad.hashing import sha256_of_file
 
@@ -80,6 +84,8 @@ def load_planner(spec: str, data_dir, device: str = "cpu", seed: int = 0) -> Pla
         return Planner(spec, "expert", Path(data_dir), record={"expert": "the samples' own ego_future"})
     path = resolve_run_checkpoint(spec)
     model, cfg, state = load_trained(path, device=device)
+    check_scorable(state, "val", f"--checkpoint {spec}")  # every audit scores val (events, reliance)
     record = {"checkpoint_file": str(path), "sha256": sha256_of_file(path), "step": int(state["step"]),
-              "epoch": int(state["epoch"]), "scis": cfg.scis.mode, "preset": cfg.preset}
+              "epoch": int(state["epoch"]), "checkpoint_chosen": describe_checkpoint(state)["chosen"],
+              "scis": cfg.scis.mode, "preset": cfg.preset}
     return Planner(spec, "model", Path(data_dir), model=model, record=record)

@@ -2,8 +2,16 @@
 
 A checkpoint is a dict of tensors and plain values (``torch.load(weights_only=True)`` reads it):
 ``model`` (state dict), ``optimizer`` (state dict), ``step``, ``epoch``, ``config`` (the run's
-config as a plain dict), ``rng`` (torch CPU RNG state), ``best_val``, ``dictionary`` (path and
-hash of the confounder dictionary, or None), ``format``.
+config as a plain dict), ``rng`` (torch CPU RNG state), ``dictionary`` (path and hash of the
+confounder dictionary, or None), ``format``, ``selected_on`` (None for ``last.pt``; the data a
+selected checkpoint was chosen on, "train_holdout" for ``selected.pt``) and ``selection`` (the
+run's selection record: select_on, metric, best score and step, held-out scenes). Checkpoints
+written before the protocol carry ``best_val`` instead and still load.
+
+Which checkpoint is scored (README "Checkpoints"): a run folder means its final ``last.pt``;
+``selected.pt`` only when named. ``check_scorable`` refuses a checkpoint selected on the split
+a command is about to score; a legacy ``best.pt`` (chosen by val plan L2, without a record) is
+taken as selected on val.
 """
 
 from __future__ import annotations
@@ -18,6 +26,11 @@ from causalvad.atomic import atomic_path
 
 FORMAT = "causalvad-checkpoint/1"
 REQUIRED = ("format", "model", "step", "epoch", "config")
+FINAL = "last.pt"
+SELECTED = "selected.pt"
+LEGACY_BEST = "best.pt"
+#: a checkpoint selected on KEY must not be scored on these splits
+SCORED_SPLITS_OF_SELECTION = {"val": ("val",), "train_holdout": ("train",)}
 
 
 class CheckpointError(ValueError):
@@ -33,13 +46,13 @@ def save_checkpoint(path, state: dict) -> None:
 
 
 def resolve_checkpoint(path) -> Path:
-    """A checkpoint file, or a run folder (its best.pt, else last.pt)."""
+    """A checkpoint file, or a run folder: its final ``last.pt`` (never a selected one)."""
     path = Path(path)
     if path.is_dir():
-        for name in ("best.pt", "last.pt"):
-            if (path / name).exists():
-                return path / name
-        raise CheckpointError(f"run folder {path} holds no best.pt or last.pt (was it trained?)")
+        if (path / FINAL).exists():
+            return path / FINAL
+        raise CheckpointError(f"run folder {path} holds no {FINAL} (was it trained?); a run folder means its final "
+                              f"checkpoint; give a .pt file to score another")
     if not path.exists():
         raise CheckpointError(f"checkpoint {path} does not exist")
     return path
@@ -83,3 +96,40 @@ def load_model_state(model: torch.nn.Module, state_dict: dict, source: str) -> N
             parts.append("unexpected " + ", ".join(unexpected[:5]) + (" ..." if len(unexpected) > 5 else ""))
         raise CheckpointError(f"checkpoint {source} does not match this model ({'; '.join(parts)}); was it trained with another preset or SCIS mode?")
     model.load_state_dict(state_dict)
+
+
+def selected_on(state: dict) -> str | None:
+    """The data this checkpoint was chosen on: None for a final (or periodic) checkpoint,
+    "train_holdout" for ``selected.pt``, "val" for a legacy ``best.pt`` without the record."""
+    if "selected_on" in state:
+        return state["selected_on"]
+    return "val" if Path(str(state.get("path", ""))).name == LEGACY_BEST else None
+
+
+def how_chosen(state: dict) -> str:
+    """"final", or "selected on X"."""
+    on = selected_on(state)
+    return "final" if on is None else f"selected on {on}"
+
+
+def describe_checkpoint(state: dict) -> dict:
+    """What a command records about the checkpoint it scored."""
+    on = selected_on(state)
+    record = {"file": str(state.get("path")), "name": Path(str(state.get("path"))).name, "chosen": how_chosen(state),
+              "selected_on": on, "step": int(state["step"]), "epoch": int(state["epoch"])}
+    if on is not None and "selected_on" not in state:
+        record["legacy"] = f"{LEGACY_BEST} without a selection record: written before the checkpoint protocol, chosen by val plan L2"
+    return record
+
+
+def check_scorable(state: dict, split: str, command: str) -> None:
+    """Refuse to score ``state`` on ``split`` when it was selected on that split."""
+    on = selected_on(state)
+    if on is None or split not in SCORED_SPLITS_OF_SELECTION.get(on, (on,)):
+        return
+    path = Path(str(state.get("path")))
+    why = (f"{LEGACY_BEST} was selected on val (a legacy best.pt, written before the checkpoint protocol: chosen by val "
+           "plan L2)" if "selected_on" not in state else f"it was selected on {on} (field 'selected_on')")
+    raise CheckpointError(f"{command}: checkpoint {path}: {why}; scoring it on split {split!r} would report a number chosen "
+                          f"on the very data it is scored on. Score the run's final checkpoint ({path.parent / FINAL}) "
+                          f"instead, or a checkpoint selected on train.select_on=train_holdout ({SELECTED})")

@@ -10,12 +10,15 @@ def add_eval_commands(sub) -> None:
         "evaluate", help="score a planner on a split: planning L2 / collision, perception, motion",
         description="Score a trained run, a baseline (constant-velocity, ego-mlp) or a predictions file "
                     "(arrays token (N,) and plan (N,6,2)). Writes METRICS.json with planning.L2.{1s,2s,3s,avg}, "
-                    "planning.collision.{...} (%), protocol, num_frames, and detection / map / motion blocks for a run.",
+                    "planning.collision.{...} (%), protocol, num_frames, and detection / map / motion blocks for a run, "
+                    "and checkpoint: the file scored and how it was chosen (a run folder means its final last.pt; "
+                    "a checkpoint selected on the split being scored, such as a legacy best.pt on val, is refused).",
     )
     p.add_argument("--data", required=True, help="store folder")
     p.add_argument("--split", default="val", help="val, or a counterfactual suite (cf_cut_in, ...)")
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--checkpoint", help="run folder or .pt, or a baseline: constant-velocity | ego-mlp")
+    src.add_argument("--checkpoint", help="run folder (its final last.pt), a .pt file (e.g. RUN/selected.pt, chosen "
+                                          "on a train holdout), or a baseline: constant-velocity | ego-mlp")
     src.add_argument("--predictions", help="predictions .npz of any planner")
     p.add_argument("--protocol", choices=("stp3", "uniad"), default="stp3",
                    help="stp3: mean over steps up to the horizon (VAD's, default); uniad: value at the horizon")
@@ -66,6 +69,9 @@ def _cmd_evaluate(args) -> int:
         atomic_write_text(args.out, text)
     planning = result["planning"]
     print(f"{result['source']} on {args.split} ({result['num_frames']} frames, protocol {result['protocol']}, collision {planning['collision_method']}):")
+    if result.get("checkpoint"):
+        scored = result["checkpoint"]
+        print(f"  checkpoint    {scored['file']} ({scored['chosen']}, step {scored['step']})")
     print("  L2 (m)        " + "  ".join(f"{h} {planning['L2'][h]:.3f}" for h in ("1s", "2s", "3s", "avg")))
     print("  collision (%) " + "  ".join(f"{h} {planning['collision'][h]:.2f}" for h in ("1s", "2s", "3s", "avg")))
     coverage = result["coverage"]

@@ -1,7 +1,10 @@
 """`causalvad evaluate`: score a planner on a store split.
 
 A planner is a trained run (VAD or CausalVAD), a baseline name (``constant-velocity``,
-``ego-mlp``) or a predictions file. Perturbations (the robustness suites) act on what the
+``ego-mlp``) or a predictions file. A run folder is scored by its final ``last.pt``; a
+``selected.pt`` only when named. The result's ``checkpoint`` says which file was scored and how
+it was chosen ("final" or "selected on train_holdout"); a checkpoint selected on the split being
+scored (a legacy ``best.pt`` on val) is refused. Perturbations (the robustness suites) act on what the
 model reads: ``perturb`` on its inputs, ``context_noise`` on its named planning sites.
 """
 
@@ -187,12 +190,14 @@ def evaluate(data_dir, split: str, checkpoint=None, predictions_path=None, proto
     """Everything `causalvad evaluate` prints: see the module docstring. A predictions file
     must cover every frame of the split once (``allow_partial`` scores a subset, and
     ``coverage`` in the result says how much)."""
+    from causalvad.engine.checkpoint import check_scorable, describe_checkpoint
     from causalvad.engine.inference import load_predictions, load_trained
 
     if (checkpoint is None) == (predictions_path is None):
         raise ValueError("give exactly one of --checkpoint (a run, or constant-velocity / ego-mlp) and --predictions")
     store = open_store(data_dir, split)
     perturb_args, noise_args = parse_perturb(perturb), parse_context_noise(context_noise)
+    scored = None
     if predictions_path is not None:
         if perturb_args or noise_args:
             raise ValueError("--perturb and --context-noise act on a model; they cannot apply to a predictions file")
@@ -204,7 +209,9 @@ def evaluate(data_dir, split: str, checkpoint=None, predictions_path=None, proto
         predictions = baseline_predictions(str(checkpoint), data_dir, store, limit=limit, perturb=perturb_args, seed=seed)
         source = str(checkpoint)
     else:
-        model, _, _ = load_trained(checkpoint)
+        model, _, state = load_trained(checkpoint)
+        check_scorable(state, split, "evaluate")
+        scored = describe_checkpoint(state)
         predictions = model_predictions(model, store, limit=limit, perturb=perturb_args, context_noise=noise_args,
                                         progress=progress, seed=seed)
         source = str(checkpoint)
@@ -212,7 +219,7 @@ def evaluate(data_dir, split: str, checkpoint=None, predictions_path=None, proto
     samples, _, _ = align(predictions, store, limit=limit, allow_partial=allow_partial or predictions_path is None,
                           source=f"predictions file {predictions_path}" if predictions_path is not None else source)
     result = score(predictions, samples, protocol=protocol, collision=collision, group_by=tuple(group_by))
-    result.update({"split": split, "source": source, "perturb": perturb, "context_noise": context_noise})
+    result.update({"split": split, "source": source, "checkpoint": scored, "perturb": perturb, "context_noise": context_noise})
     expected = min(len(store), limit) if limit > 0 else len(store)
     result["coverage"] = {"frames_predicted": len(samples), "frames_in_split": len(store), "frames_expected": expected,
                           "fraction": len(samples) / max(1, expected), "partial": len(samples) < expected}

@@ -54,6 +54,8 @@ def write_report(out: Path, tables: dict, stds: dict, meta: dict, figures: dict)
         f"up to each horizon), collision **{meta['collision']}** (VAD's axis-aligned ego box on a 0.5 m grid); "
         f"machine: {meta['machine']}, torch {meta['torch']}; wall time {meta['wall_seconds'] / 60:.1f} min.",
         "Every number below was computed by `causalvad reproduce` in this run; `tables.json` holds the same numbers.",
+        f"Checkpoint scored: **{meta.get('checkpoint', 'last.pt (final)')}** of every trained run (no model selection; "
+        "`tables.json` `meta.checkpoints` names each file).",
         "",
         "## Table 1: Open-loop planning (split: val)",
         "",

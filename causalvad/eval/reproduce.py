@@ -48,8 +48,9 @@ def _world_ready(world: Path) -> bool:
 
 
 def final_checkpoint(run: Path) -> Path:
-    """The checkpoint every table scores: the final one (VAD reports the last epoch). ``best.pt``
-    is chosen on val, the split scored here, so scoring it would select on the test set."""
+    """The checkpoint every table scores: the final one (VAD reports the last epoch). A selected
+    checkpoint is never scored here (a legacy ``best.pt`` was chosen on val, the split scored
+    here); tables.json's ``meta.checkpoints`` and every metrics file name the file scored."""
     return Path(run) / "last.pt"
 
 
@@ -78,13 +79,26 @@ class _Evaluator:
     def __init__(self, out: Path, world: Path, progress: bool):
         self.out, self.world, self.progress = out, world, progress
         self.models: dict = {}
+        self.states: dict = {}
 
     def _model(self, run: Path):
+        from causalvad.engine.checkpoint import describe_checkpoint
         from causalvad.engine.inference import load_trained
 
         if run not in self.models:
-            self.models[run] = load_trained(final_checkpoint(run))[0]
+            model, _, state = load_trained(final_checkpoint(run))
+            self.models[run], self.states[run] = model, state
+            scored = describe_checkpoint(state)
+            _log(f"scoring {scored['file']} ({scored['chosen']}, step {scored['step']})", self.progress)
         return self.models[run]
+
+    def checkpoint_record(self, run: Path, split: str) -> dict:
+        """The checkpoint scored for ``run`` (refused if it was selected on ``split``)."""
+        from causalvad.engine.checkpoint import check_scorable, describe_checkpoint
+
+        self._model(run)
+        check_scorable(self.states[run], split, "reproduce")
+        return describe_checkpoint(self.states[run])
 
     def metrics(self, method: str, seed: int, source, split: str, perturb=None, noise=None, save_predictions=False) -> dict:
         from causalvad.data.store import open_store
@@ -104,6 +118,7 @@ class _Evaluator:
         if path.exists():
             return json.loads(path.read_text())
         store = open_store(self.world, split, verify=False)
+        scored = self.checkpoint_record(source, split) if isinstance(source, Path) else None
         started = time.perf_counter()
         if isinstance(source, Path):
             preds = model_predictions(self._model(source), store, perturb=parse_perturb(perturb),
@@ -113,7 +128,7 @@ class _Evaluator:
         seconds = time.perf_counter() - started
         samples, _, _ = align(preds, store)
         result = score(preds, samples, upstream=condition is None and split == "val")
-        result.update({"split": split, "method": method, "seed": seed, "condition": condition,
+        result.update({"split": split, "method": method, "seed": seed, "condition": condition, "checkpoint": scored,
                        "predict_seconds": seconds, "frames_per_second": len(samples) / max(seconds, 1e-9)})
         atomic_write_text(path, json.dumps(result, indent=1))
         if save_predictions:
@@ -242,7 +257,7 @@ def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=Non
     meta = {"preset": preset, "seeds": seeds, "protocol": "stp3", "collision": "grid", "eval_split": "val",
             "machine": f"{platform.machine()}, {torch.get_num_threads()} threads", "torch": torch.__version__,
             "wall_seconds": time.perf_counter() - started, "full": full, "closed_loop": closed_loop or full,
-            "checkpoint": "last.pt (final)"}
+            "checkpoint": "last.pt (final)", "checkpoints": _scored_checkpoints(out, {**runs, **control})}
     atomic_write_text(out / "tables.json", json.dumps({**means, **extra, "std": stds, "meta": meta}, indent=1))
     from causalvad.eval.report import write_figures, write_report
 
@@ -253,6 +268,23 @@ def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=Non
     report = write_report(out, {**means, **extra}, stds, meta, figures)
     _log(f"done in {meta['wall_seconds'] / 60:.1f} min", progress)
     return report
+
+
+def _scored_checkpoints(out: Path, runs: dict) -> dict:
+    """{method: [{seed, file, chosen, step, ...}]}: the checkpoint of every trained run the tables
+    and the audit score (each its final last.pt)."""
+    from causalvad.engine.checkpoint import describe_checkpoint, load_checkpoint
+
+    result = {}
+    for method, srcs in runs.items():
+        for seed, run in srcs:
+            record = describe_checkpoint(load_checkpoint(final_checkpoint(run)))
+            try:
+                record["file"] = str(Path(record["file"]).relative_to(out))
+            except ValueError:
+                pass
+            result.setdefault(method, []).append({"seed": seed, **record})
+    return result
 
 
 def _audit_tables(out: Path, world: Path, oracle_world: Path, preset: str, runs: dict, seeds: int, progress: bool) -> dict:

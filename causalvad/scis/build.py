@@ -41,6 +41,8 @@ def build_dictionary(model: nn.Module, batches, cfg: SCISConfig, work_dir: str |
     if cfg.collect == "confident":
         collection.update(object_threshold=cfg.object_threshold, map_threshold=cfg.map_threshold,
                           agent_threshold=cfg.agent_threshold, confidence="max_c sigmoid(logit)")
+    if cfg.collect == "matched":
+        collection.update(matching="Hungarian, last decoder layer, the model's loss cost weights; agents by their object query")
     if cfg.keep_embeddings:
         collection["embeddings"] = collected.paths
     return ConfounderDictionary(

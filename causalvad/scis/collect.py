@@ -17,7 +17,9 @@ read-only ``np.memmap`` per set.
 
 With ``collect="confident"`` only confident queries are kept (see ``SCISConfig``): object and
 agent queries by the object confidence max_c sigmoid(det_logit), map queries by the map
-confidence, each against its threshold.
+confidence, each against its threshold. With ``collect="matched"`` only the queries the
+Hungarian matcher assigns to a ground-truth box or map element of the frame (the last decoder
+layer, the model's own ``cfg.loss`` cost weights): the batches must carry targets.
 """
 
 from __future__ import annotations
@@ -184,14 +186,14 @@ def collect_queries(model: nn.Module, batches, cfg: SCISConfig, work_dir: str | 
                 for s in seen.values():
                     s.reset()
                 inputs = _inputs_of(item).to(device)
-                model(inputs)
+                outputs = model(inputs)
                 for name in SETS:
                     if seen[name].queries is None:
                         raise CollectionError(
                             f"the model's forward pass never called site {RECORDED_SITES[name]!r}; "
                             f"the {name} queries cannot be collected"
                         )
-                keep = _keep_masks(seen, cfg)
+                keep = _matched_masks(model, outputs, item, seen) if cfg.collect == "matched" else _keep_masks(seen, cfg)
                 batch_size = seen["objects"].queries.shape[0]
                 counts["samples"] += batch_size
                 counts["batches"] += 1
@@ -220,6 +222,49 @@ def collect_queries(model: nn.Module, batches, cfg: SCISConfig, work_dir: str | 
     counts["spill_flushes"] = {name: spills[name].flushes for name in SETS}
     counts["max_buffered_rows"] = {name: spills[name].max_buffered_rows for name in SETS}
     return CollectedEmbeddings(**arrays, counts=counts, paths={name: str(spills[name].path) for name in SETS})
+
+
+def _matched_masks(model: nn.Module, outputs, item, seen: dict) -> dict:
+    """Boolean (B,N) masks of the queries the Hungarian matcher assigns to ground truth: object
+    and agent queries by the detection matching, map queries by the map matching, each on the
+    last decoder layer with the model's loss cost weights (``model.losses`` match the same way)."""
+    from causalvad.model.box_code import encode_boxes
+    from causalvad.model.config import LossConfig
+    from causalvad.model.losses import map_targets
+    from causalvad.model.matching import match_detection, match_map
+
+    targets = getattr(item, "targets", None)
+    if targets is None:
+        raise CollectionError("scis.collect=matched keeps the queries matched to ground truth, but the batches carry "
+                              "no targets (give Batch objects of a labelled split, e.g. train); use scis.collect=all")
+    for name in ("det_logits", "det_boxes", "map_logits", "map_points"):
+        if not hasattr(outputs, name):
+            raise CollectionError(f"scis.collect=matched needs the model's outputs {name!r}; this model gives "
+                                  f"{type(outputs).__name__}; use scis.collect=all or confident")
+    loss_cfg = getattr(getattr(model, "cfg", None), "loss", None) or LossConfig()
+    targets = targets.to("cpu")
+    det_logits, det_boxes = outputs.det_logits[-1].float().cpu(), outputs.det_boxes[-1].float().cpu()
+    map_logits, map_points = outputs.map_logits[-1].float().cpu(), outputs.map_points[-1].float().cpu()
+    objects = torch.zeros(det_logits.shape[:2], dtype=torch.bool)
+    map_keep = torch.zeros(map_logits.shape[:2], dtype=torch.bool)
+    for i, (labels_m, orders, valid) in enumerate(map_targets(targets)):
+        box_valid = targets.box_mask[i]
+        gt_code = encode_boxes(targets.boxes[i][box_valid], targets.velocities[i][box_valid])
+        rows, _ = match_detection(det_logits[i], det_boxes[i], targets.labels[i][box_valid], gt_code,
+                                  loss_cfg.det_match_cls, loss_cfg.det_match_box, loss_cfg.focal_alpha, loss_cfg.focal_gamma)
+        objects[i, rows.long()] = True
+        rows, _, _ = match_map(map_logits[i], map_points[i], labels_m, orders, valid, loss_cfg.map_match_cls,
+                               loss_cfg.map_match_pts, loss_cfg.focal_alpha, loss_cfg.focal_gamma)
+        map_keep[i, rows.long()] = True
+    agents = seen["agents"].queries
+    if agents.shape[:2] != objects.shape or seen["objects"].queries.shape[:2] != objects.shape:
+        raise CollectionError(
+            f"scis.collect=matched keeps object and agent queries by the detection matching, but the model gave "
+            f"{tuple(seen['objects'].queries.shape[:2])} object and {tuple(agents.shape[:2])} agent queries for "
+            f"{tuple(objects.shape)} detections; use scis.collect=all"
+        )
+    device = seen["objects"].queries.device
+    return {"objects": objects.to(device), "map": map_keep.to(device), "agents": objects.to(device)}
 
 
 def _keep_masks(seen: dict, cfg: SCISConfig) -> dict:

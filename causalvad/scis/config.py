@@ -20,6 +20,12 @@ Collection (which queries go into the clustering):
   into motion (same index), so it is kept if the *object* confidence of that query >=
   ``agent_threshold``. The thresholds default to 0.5, the score VAD itself uses to call a
   prediction present (its ego-agent and ego-boundary losses).
+  collect = "matched": only queries the Hungarian matcher assigns to a ground-truth object or
+  map element on the train frame (the last decoder layer's matching, with the run's
+  ``model.loss`` cost weights, exactly as the losses match): the queries that describe a real
+  thing, by the targets instead of a score threshold. An agent query is kept when its object
+  query (same index) is matched, as the motion loss does. Needs batches with targets (the train
+  split, as ``build-dictionary`` reads it).
 
 Clustering:
   backend            sklearn (default) | faiss (optional, k-means and k-means++ only).
@@ -74,7 +80,7 @@ from causalvad.errors import ConfigError
 MODES = ("none", "pdm", "idm", "both")
 ALGORITHMS = ("kmeans++", "kmeans", "kmedoids")
 BACKENDS = ("sklearn", "faiss")
-COLLECT = ("all", "confident")
+COLLECT = ("all", "confident", "matched")
 
 
 @dataclass

@@ -8,7 +8,7 @@ DRIVE_DESCRIPTION = (
     "at 2 Hz). Scores the Bench2Drive-style driving score, route completion and success rate (with infractions, their "
     "time and place, and per-ability success), and NAVSIM's PDMS with every sub-score on each route's key frames "
     "(4 s non-reactive rollouts from the logged state, the world's expert as reference). A run is driven with its "
-    "final last.pt, never best.pt. Writes DRIVE.json (the same command writes the same bytes)."
+    "final last.pt (a selected.pt only when named), never a checkpoint selected on val (a legacy best.pt). Writes DRIVE.json (the same command writes the same bytes)."
 )
 
 

@@ -2,7 +2,7 @@
 of the sample, m, at 0.5 ... 3.0 s), plus ``reset()`` at each route start.
 
   RUN or RUN/last.pt     a trained VAD / CausalVAD, its final checkpoint (``audit.planners``'
-                         ``load_planner``, which refuses best.pt); a temporal model gets its
+                         ``load_planner``, which refuses a checkpoint selected on val); a temporal model gets its
                          previous BEV within a route
   constant-velocity      ``eval.baselines.ConstantVelocity``
   ego-mlp                the ego-status MLP trained on the world's train split (cached beside it)
@@ -217,5 +217,5 @@ def make_planner(spec: str, data_dir, env=None, perturb: dict | None = None, dev
         return InputsPlanner(ego_mlp_for(data_dir, seed=seed, cache_dir=cache_dir), perturb), {"baseline": spec, "seed": seed}
     from causalvad.audit.planners import load_planner
 
-    loaded = load_planner(spec, data_dir, device=device, seed=seed)  # final checkpoint; refuses best.pt
+    loaded = load_planner(spec, data_dir, device=device, seed=seed)  # final checkpoint; refuses one selected on val
     return ModelPlanner(loaded.model, perturb), loaded.record
