@@ -7,7 +7,7 @@ AUDIT_DESCRIPTION = (
     "and every counterfactual suite, response error and ratio per causal intervention and sensitivity per spurious "
     "one (with --pairs), and reliance on the agent / map queries (through the model's planning sites) and on the "
     "ego velocity, each with its frame count and a bootstrap interval. A run is scored by its final last.pt, "
-    "never best.pt (chosen on val). Writes AUDIT.json and AUDIT.npz (the per-frame / per-pair arrays that "
+    "never a checkpoint selected on val (a legacy best.pt). Writes AUDIT.json and AUDIT.npz (the per-frame / per-pair arrays that "
     "causalvad.audit.compare.compare_audits needs to compare planners across seeds)."
 )
 
@@ -36,6 +36,10 @@ def add_audit_commands(sub) -> None:
 
     add_compare_command(sub)
 
+    from causalvad.audit.agent_use_command import add_agent_use_command
+
+    add_agent_use_command(sub)
+
 
 def _cell(entry: dict | None) -> str:
     from causalvad.audit.compare import fmt_number  # here: parsing the command line stays light
@@ -50,6 +54,8 @@ def format_audit(summary: dict) -> str:
     """The audit as readable tables: value [interval] (count)."""
     planner = summary["planner"]
     scored = planner.get("checkpoint_file") or planner["spec"]
+    if planner.get("checkpoint_chosen"):
+        scored += f", {planner['checkpoint_chosen']}"
     lines = [f"causal audit of {planner['spec']} (scored: {scored}), intervals {int(100 * summary['config']['confidence'])} %, "
              f"(n) = frames or pairs"]
     cols = ("brake_recall", "false_brake_rate", "balanced_event_score", "keyframe_l2")

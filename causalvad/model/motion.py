@@ -10,8 +10,18 @@ LaneNet). Both layers are post-norm transformer layers with an FFN.
 mode-score MLP. The agent feature handed to planning is MLP(concat over the K modes) (B,Q,D)
 (VAD's ``agent_fus_mlp``).
 
-Choice (VAD masks low-score agents/map elements by thresholds; we attend to all of them, soft,
-so the layer stays differentiable and batch-shaped).
+Which map elements each motion query reads (``motion_map_keys``):
+  "near_confident" (default, VAD's ``select_and_pad_pred_map``): the elements whose map score
+      (sigmoid, max over classes) is > ``motion_map_threshold`` (0.5) and whose position lies
+      within ``motion_map_distance`` (0.2, normalised BEV units as VAD's ``dis_thresh``) of the
+      agent; an element's position is its point nearest the ego, taken relative to the agent
+      (VAD's ``pe_normalization``), so the key says where the lane is *for this agent*; a zero
+      null key at normalised (1, 1) is always appended (VAD's ``use_fix_pad``), so an agent with
+      no lane nearby still has a key. Deviation: VAD's code measures "nearest the ego" from
+      normalised (0, 0), a corner of the BEV; we measure it from the ego (0.5, 0.5), which we read
+      as the intent.
+  "all" (our earlier variant): every element, keys carrying the polyline encoding of its
+      absolute points; soft, no selection.
 """
 
 from __future__ import annotations
@@ -51,10 +61,11 @@ class AttentionLayer(nn.Module):
         self.drop = nn.Dropout(dropout)
         self.ffn = FFN(dim, ffn_dim, dropout)
 
-    def forward(self, query, key, value, query_pos=None, key_pos=None, need_weights: bool = False):
+    def forward(self, query, key, value, query_pos=None, key_pos=None, need_weights: bool = False, key_padding_mask=None):
+        """key_padding_mask (B,S) bool: True keys are ignored (at least one key per row must stay)."""
         q = query if query_pos is None else query + query_pos
         k = key if key_pos is None else key + key_pos
-        out, weights = self.attn(q, k, value, need_weights=need_weights, average_attn_weights=True)
+        out, weights = self.attn(q, k, value, need_weights=need_weights, average_attn_weights=True, key_padding_mask=key_padding_mask)
         query = self.norm1(query + self.drop(out))
         return self.norm2(self.ffn(query)), weights
 
@@ -76,20 +87,50 @@ class MotionDecoder(nn.Module):
         self.agent_pos = point_mlp(2, d)
         self.agent_agent = AttentionLayer(d, cfg.num_heads, cfg.ffn_dim, cfg.dropout)
         self.polyline = PolylineEncoder(d)
+        self.map_keys = cfg.motion_map_keys
+        self.map_threshold, self.map_distance = cfg.motion_map_threshold, cfg.motion_map_distance
+        self.map_pos = point_mlp(2, d)  # relative position of a map element to the agent (near_confident)
         self.agent_map = AttentionLayer(d, cfg.num_heads, cfg.ffn_dim, cfg.dropout)
         self.traj_head = nn.Sequential(nn.Linear(2 * d, 2 * d), nn.ReLU(inplace=True), nn.Linear(2 * d, self.t * 2))
         self.score_head = nn.Sequential(nn.Linear(2 * d, 2 * d), nn.LayerNorm(2 * d), nn.ReLU(inplace=True), nn.Linear(2 * d, 1))
         self.agent_fuse = nn.Sequential(nn.Linear(self.k * 2 * d, d), nn.LayerNorm(d), nn.ReLU(inplace=True), nn.Linear(d, d))
         nn.init.constant_(self.score_head[-1].bias, CLS_BIAS_INIT)  # focal prior 0.01, as the class heads
 
-    def forward(self, objects: torch.Tensor, map_elements: torch.Tensor, agent_xy: torch.Tensor, map_points: torch.Tensor) -> MotionOutputs:
-        """objects (B,Q,D); map_elements (B,M,D); agent_xy (B,Q,2) normalised centres; map_points (B,M,P,2) normalised."""
+    def near_map(self, motion, map_elements, agent_xy, map_points, map_scores):
+        """VAD's per-agent map selection: motion (B,Q*K,D) -> its agent-map output (B,Q*K,D).
+        Each of the Q*K motion queries attends to its own agent's M+1 keys (masked as above)."""
+        b, m, d = map_elements.shape
+        q = agent_xy.shape[1]
+        ego = map_points.new_tensor([0.5, 0.5])
+        nearest = (map_points - ego).norm(dim=-1).argmin(-1)  # (B,M)
+        element_xy = map_points.gather(2, nearest[..., None, None].expand(-1, -1, 1, 2)).squeeze(2)  # (B,M,2)
+        rel = element_xy[:, None] - agent_xy[:, :, None]  # (B,Q,M,2) normalised, relative to the agent
+        ignore = (rel.norm(dim=-1) > self.map_distance) | (map_scores <= self.map_threshold)[:, None]  # (B,Q,M)
+        null_rel = rel.new_ones(b, q, 1, 2)
+        key_pos = self.map_pos(torch.cat([rel, null_rel], 2))  # (B,Q,M+1,D)
+        keys = torch.cat([map_elements, map_elements.new_zeros(b, 1, d)], 1)  # (B,M+1,D)
+        ignore = torch.cat([ignore, ignore.new_zeros(b, q, 1)], 2)
+        n = q * self.k
+        per_query = lambda x: x[:, :, None].expand(-1, -1, self.k, *x.shape[2:]).reshape(b * n, *x.shape[2:])  # noqa: E731
+        keys = keys[:, None].expand(-1, n, -1, -1).reshape(b * n, m + 1, d)
+        query_pos = self.map_pos(motion.new_zeros(1, 1, 2)).expand(b * n, 1, d)  # the agent at its own origin
+        out, _ = self.agent_map(motion.reshape(b * n, 1, d), keys, keys, query_pos, per_query(key_pos), key_padding_mask=per_query(ignore))
+        return out.view(b, n, d)
+
+    def forward(self, objects: torch.Tensor, map_elements: torch.Tensor, agent_xy: torch.Tensor, map_points: torch.Tensor,
+                map_scores: torch.Tensor | None = None) -> MotionOutputs:
+        """objects (B,Q,D); map_elements (B,M,D); agent_xy (B,Q,2) normalised centres; map_points (B,M,P,2) normalised;
+        map_scores (B,M) class probabilities (needed by ``motion_map_keys="near_confident"``)."""
         b, q, d = objects.shape
         motion = (objects[:, :, None, :] + self.mode_embed.weight[None, None]).reshape(b, q * self.k, d)
         pos = self.agent_pos(agent_xy)[:, :, None, :].expand(-1, -1, self.k, -1).reshape(b, q * self.k, d)
         motion, _ = self.agent_agent(motion, motion, motion, pos, pos)
-        map_pos = self.polyline(map_points)
-        with_map, _ = self.agent_map(motion, map_elements, map_elements, pos, map_pos)
+        if self.map_keys == "near_confident":
+            if map_scores is None:
+                raise ValueError("MotionDecoder: motion_map_keys='near_confident' needs map_scores (B,M)")
+            with_map = self.near_map(motion, map_elements, agent_xy, map_points, map_scores)
+        else:
+            with_map, _ = self.agent_map(motion, map_elements, map_elements, pos, self.polyline(map_points))
         hs = torch.cat([motion, with_map], -1).view(b, q, self.k, 2 * d)
         offsets = self.traj_head(hs).view(b, q, self.k, self.t, 2)
         scores = self.score_head(hs).squeeze(-1)

@@ -7,6 +7,14 @@ Ego position embedding: the agents' position MLP at the ego origin (x=0, y=0 -> 
 (0.5, 0.5)). With ``ego_status = "can_bus_planner"`` the 5-d ego status is concatenated to the
 2D feature before the MLP (the leak that makes an AD-MLP shortcut possible).
 The heads' attention weights (averaged over heads) are returned for inspection.
+
+Which keys the ego query may read (VAD's ``select_and_pad_query``): agents and map elements whose
+class score (sigmoid, max over classes) is <= ``planning_query_threshold`` are masked out, and
+with ``planning_null_token`` a zero query at normalised position (1, 1) is always appended
+(VAD's ``query_use_fix_pad``), so "no agent in range" is something the ego query can attend to
+and a frame with nothing above the threshold still has a key. VAD-tiny: threshold 0.0, no pad
+(every query is read). The weights returned cover the Q (or M) real queries (the null token's
+share is 1 minus their sum).
 """
 
 from __future__ import annotations
@@ -39,19 +47,37 @@ class PlanningDecoder(nn.Module):
         self.polyline = PolylineEncoder(d)
         self.ego_agent = AttentionLayer(d, cfg.num_heads, cfg.ffn_dim, cfg.dropout)
         self.ego_map = AttentionLayer(d, cfg.num_heads, cfg.ffn_dim, cfg.dropout)
+        self.threshold = cfg.planning_query_threshold
+        self.null_token = cfg.planning_null_token
         in_dim = 2 * d + (cfg.ego_status_dim if self.use_ego_status else 0)
         self.head = nn.Sequential(
             nn.Linear(in_dim, 2 * d), nn.ReLU(inplace=True), nn.Linear(2 * d, 2 * d), nn.ReLU(inplace=True), nn.Linear(2 * d, self.c * self.t * 2)
         )
 
-    def forward(self, agents, agent_xy, map_elements, map_points, command, ego_status) -> PlanningOutputs:
+    def _keys(self, queries, key_pos, scores):
+        """Queries (B,N,D), their position embedding (B,N,D), scores (B,N) or None -> (keys, key
+        pos, key padding mask (B,N[+1]) or None) with VAD's selection and null token."""
+        mask = None if scores is None or self.threshold <= 0.0 else scores <= self.threshold
+        if self.null_token:
+            b = queries.shape[0]
+            queries = torch.cat([queries, queries.new_zeros(b, 1, queries.shape[-1])], 1)
+            key_pos = torch.cat([key_pos, self.pos(queries.new_ones(b, 1, 2))], 1)
+            if mask is not None:
+                mask = torch.cat([mask, mask.new_zeros(b, 1)], 1)
+        return queries, key_pos, mask
+
+    def forward(self, agents, agent_xy, map_elements, map_points, command, ego_status, agent_scores=None, map_scores=None) -> PlanningOutputs:
         """agents (B,Q,D); agent_xy (B,Q,2) normalised; map_elements (B,M,D); map_points (B,M,P,2)
-        normalised; command (B,) int64; ego_status (B,5)."""
-        b = agents.shape[0]
+        normalised; command (B,) int64; ego_status (B,5); agent_scores (B,Q) and map_scores (B,M)
+        class probabilities in [0,1] (needed when ``planning_query_threshold`` > 0)."""
+        b, q, m = agents.shape[0], agents.shape[1], map_elements.shape[1]
         ego = self.ego_query.weight[None].expand(b, -1, -1)
         ego_pos = self.pos(agents.new_full((b, 1, 2), 0.5))
-        ego_a, w_a = self.ego_agent(ego, agents, agents, ego_pos, self.pos(agent_xy), need_weights=True)
-        ego_m, w_m = self.ego_map(ego_a, map_elements, map_elements, ego_pos, self.polyline(map_points), need_weights=True)
+        keys, key_pos, mask = self._keys(agents, self.pos(agent_xy), agent_scores)
+        ego_a, w_a = self.ego_agent(ego, keys, keys, ego_pos, key_pos, need_weights=True, key_padding_mask=mask)
+        keys, key_pos, mask = self._keys(map_elements, self.polyline(map_points), map_scores)
+        ego_m, w_m = self.ego_map(ego_a, keys, keys, ego_pos, key_pos, need_weights=True, key_padding_mask=mask)
+        w_a, w_m = w_a[..., :q], w_m[..., :m]
         feats = [ego_a[:, 0], ego_m[:, 0]]
         if self.use_ego_status:
             feats.append(ego_status)

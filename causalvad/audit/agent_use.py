@@ -1,0 +1,122 @@
+"""Does the planner use the agents in front of it? The agent-use diagnosis (issue 10, item 9).
+
+Per scored frame, from one clean pass and one ablated pass through the planning sites:
+
+  matched agents       the predicted object queries matched one-to-one to a ground-truth box:
+                       predictions taken by descending score, each takes the nearest unmatched
+                       ground-truth centre within ``max_dist_m`` (2 m, nuScenes' loosest
+                       detection threshold; class-agnostic, since the planner should avoid a
+                       mislabelled car too). These are the "true agents" the ego query should
+                       read.
+  share_matched        Σ ego-agent attention (head-averaged, as the predictions file stores it)
+                       over the matched queries, in [0, 1]
+  uniform_share        matched / Q: the share uniform attention would give (the bar to beat)
+  entropy, max_weight  of the ego-agent attention (nats; the maximum is ln Q)
+  removed_m            mean over the 6 steps of ‖plan' − plan‖ (m) when the matched agents'
+                       queries are zeroed at the ``agents_before_planning`` site (the other
+                       queries, and everything upstream, unchanged). Frames without a matched
+                       agent move 0 by construction and are left out of its mean.
+
+``agent_use(model, store)`` returns the per-frame arrays; ``summarize_agent_use`` the means with a
+scene-bootstrap interval. The model is reached only through its sites (``reliance.py``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+MAX_DIST_M = 2.0
+
+
+def match_predicted_agents(pred_xy: np.ndarray, pred_scores: np.ndarray, gt_xy: np.ndarray, max_dist_m: float = MAX_DIST_M) -> np.ndarray:
+    """pred_xy (Q, 2) m, pred_scores (Q,), gt_xy (N, 2) m -> (Q,) bool: matched to a GT box.
+
+    Greedy by descending score (ties: lower index first); each prediction takes the nearest
+    still-unmatched GT centre within ``max_dist_m``."""
+    pred_xy, gt_xy = np.asarray(pred_xy, np.float64).reshape(-1, 2), np.asarray(gt_xy, np.float64).reshape(-1, 2)
+    matched = np.zeros(len(pred_xy), dtype=bool)
+    free = np.ones(len(gt_xy), dtype=bool)
+    if len(gt_xy) == 0:
+        return matched
+    dist = np.linalg.norm(pred_xy[:, None] - gt_xy[None], axis=-1)  # (Q, N)
+    for q in np.argsort(-np.asarray(pred_scores, np.float64), kind="stable"):
+        d = np.where(free, dist[q], np.inf)
+        g = int(np.argmin(d))
+        if d[g] <= max_dist_m:
+            matched[q], free[g] = True, False
+    return matched
+
+
+def attention_stats(attention: np.ndarray, matched: np.ndarray) -> dict:
+    """attention (F, Q) rows summing to 1, matched (F, Q) bool -> per-frame arrays (F,):
+    share_matched, uniform_share, entropy (nats), max_weight."""
+    a = np.asarray(attention, np.float64)
+    m = np.asarray(matched, bool)
+    if a.shape != m.shape or a.ndim != 2:
+        raise ValueError(f"agent use: attention {a.shape} and matched {m.shape}; expected two (F, Q)")
+    return {
+        "share_matched": (a * m).sum(1),
+        "uniform_share": m.mean(1),
+        "entropy": -(a * np.log(np.clip(a, 1e-12, None))).sum(1),
+        "max_weight": a.max(1),
+    }
+
+
+def agent_use(model, store, limit: int = 0, max_dist_m: float = MAX_DIST_M, progress: bool = False) -> dict:
+    """Per-frame arrays over the first ``limit`` frames of ``store`` (0 = all): token, matched
+    (F,) count, share_matched, uniform_share, entropy, max_weight, removed_m (NaN where no agent
+    is matched), scene."""
+    from causalvad.audit.reliance import displacement, plans_with_site_inputs, record_site_inputs
+
+    predictions, banks = record_site_inputs(model, store, limit=limit, progress=progress)
+    n = len(predictions["token"])
+    samples = [store[i] for i in range(n)]
+    if [s.token for s in samples] != [str(t) for t in predictions["token"]]:
+        raise RuntimeError("agent use: predictions are not in store order")
+    matched = np.stack([match_predicted_agents(predictions["det_boxes"][i, :, :2], predictions["det_scores"][i], s.boxes[:, :2], max_dist_m)
+                        for i, s in enumerate(samples)])
+    agents = banks["agents"]
+    removed_bank = agents.clone()
+    removed_bank[torch.from_numpy(matched)] = 0.0
+    removed = plans_with_site_inputs(model, store, "agents", removed_bank, np.arange(n), limit=limit)
+    moved = displacement(predictions["plan"], removed)
+    has_agent = matched.any(1)
+    out = attention_stats(predictions["ego_agent_attention"], matched)
+    out.update(token=predictions["token"], scene=np.array([s.scene for s in samples], dtype=np.str_),
+               matched=matched.sum(1), removed_m=np.where(has_agent, moved, np.nan))
+    return out
+
+
+def _scene_bootstrap(values: np.ndarray, scenes: np.ndarray, replicates: int, seed: int) -> tuple[float, float]:
+    """95 % interval of the mean, scenes resampled with replacement (frames of a drive are not independent)."""
+    names = np.unique(scenes)
+    if len(names) < 2:
+        return (float("nan"), float("nan"))
+    sums = np.array([values[scenes == s].sum() for s in names])
+    counts = np.array([(scenes == s).sum() for s in names])
+    rng = np.random.default_rng(seed)
+    pick = rng.integers(0, len(names), size=(replicates, len(names)))
+    means = sums[pick].sum(1) / np.maximum(counts[pick].sum(1), 1)
+    lo, hi = np.percentile(means, [2.5, 97.5])
+    return float(lo), float(hi)
+
+
+SUMMARY_KEYS = ("share_matched", "uniform_share", "entropy", "max_weight", "removed_m")
+
+
+def summarize_agent_use(arrays: dict, replicates: int = 1000, seed: int = 0) -> dict:
+    """{key: {value, ci, frames}} for every key of ``SUMMARY_KEYS`` (NaN frames left out), plus
+    frames, frames_with_agent and the mean number of matched agents."""
+    scenes = np.asarray(arrays["scene"])
+    out = {"frames": int(len(scenes)), "frames_with_agent": int((np.asarray(arrays["matched"]) > 0).sum()),
+           "mean_matched": float(np.mean(arrays["matched"])) if len(scenes) else float("nan")}
+    for key in SUMMARY_KEYS:
+        v = np.asarray(arrays[key], np.float64)
+        keep = np.isfinite(v)
+        if not keep.any():
+            out[key] = {"value": float("nan"), "ci": [float("nan"), float("nan")], "frames": 0}
+            continue
+        out[key] = {"value": float(v[keep].mean()), "ci": list(_scene_bootstrap(v[keep], scenes[keep], replicates, seed)),
+                    "frames": int(keep.sum())}
+    return out
