@@ -91,6 +91,8 @@ def _parser() -> argparse.ArgumentParser:
     p = sub.add_parser("profile", help="parameters by stage and forward latency, VAD beside CausalVAD")
     p.add_argument("--preset", default="nano")
     p.add_argument("--repeats", type=int, default=10)
+    p.add_argument("--device", default="cpu", help="cpu (default) or cuda")
+    p.add_argument("--amp", choices=("none", "bf16"), default="none", help="none: fp32 (default); bf16: bfloat16 autocast")
     p.add_argument("--json", action="store_true")
     p.add_argument("overrides", nargs="*", help=OVERRIDES_HELP)
 
@@ -123,6 +125,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--split", default="train", help="train | val | mini_train | mini_val (an export of the world: export)")
     p.add_argument("--images", choices=("lazy", "copy"), default="lazy",
                    help="lazy: the store references the camera JPEGs and reads them on access (default); copy: decode them into the shards")
+
+    from causalvad.threads import TORCH_COMMANDS, add_threads_argument
+
+    for name in TORCH_COMMANDS:  # every command that runs torch work takes --threads (causalvad/threads.py)
+        add_threads_argument(sub.choices[name])
     return parser
 
 
@@ -242,7 +249,9 @@ def _cmd_profile(args) -> int:
     from causalvad.config import run_preset
     from causalvad.engine.profile import format_profile, profile
 
-    result = profile(run_preset(args.preset, args.overrides), repeats=args.repeats)
+    if args.repeats < 1:
+        raise ValueError(f"--repeats is {args.repeats}; expected a positive integer")
+    result = profile(run_preset(args.preset, args.overrides), repeats=args.repeats, device=args.device, amp=args.amp)
     print(json.dumps(result, indent=1) if args.json else format_profile(result))
     return 0
 
@@ -283,6 +292,10 @@ def main(argv=None) -> int:
     from causalvad.engine.train import NonFiniteLossError, PeerLostError
 
     handler = COMMANDS.get(args.command) or getattr(args, "handler", None)
+    if hasattr(args, "threads"):
+        from causalvad.threads import apply_threads
+
+        apply_threads(args.threads)  # before any torch work; train.threads > 0 in a run config still wins for train
     try:
         return handler(args)
     except (ValueError, OSError, KeyError, NonFiniteLossError, PeerLostError) as e:

@@ -104,3 +104,32 @@ def test_collate_pads_sets_and_separates_targets():
     assert batch.targets.map_mask.sum().item() == 3
     assert batch.inputs.raster.shape == (2, 3, 100, 100)
     assert not hasattr(batch.inputs, "ego_future")
+
+
+def test_tokens_and_align_read_only_the_token_arrays(tmp_path, monkeypatch):
+    """Listing a split's tokens (Store.tokens) and aligning predictions to them (evaluate.align)
+    decode no sample: only the predicted ones are decoded, and only by align's return."""
+    import causalvad.data.store as store_module
+    from causalvad.eval.evaluate import align
+
+    samples = _write(tmp_path)  # 3 shards of 4
+    store = open_store(tmp_path, "train")
+    decoded = []
+    real_unpack = store_module._unpack
+
+    def counting_unpack(arrays):
+        decoded.append(str(arrays["token"][0]))
+        return real_unpack(arrays)
+
+    monkeypatch.setattr(store_module, "_unpack", counting_unpack)
+    assert store.tokens().tolist() == [s.token for s in samples] and decoded == []
+    assert store.tokens() is store.tokens()  # cached
+    # predictions of two frames of the last shard: align reads every token, decodes that shard only
+    preds = {"token": np.array([samples[10].token, samples[9].token]), "plan": np.zeros((2, 6, 2))}
+    aligned, order, _ = align(preds, store, allow_partial=True)
+    assert order.tolist() == [10, 9] and [s.token for s in aligned] == [samples[10].token, samples[9].token]
+    assert decoded == [samples[8].token]
+    with pytest.raises(ValueError, match="covers 2 of the 12 frames"):
+        align(preds, store, allow_partial=False)
+    with pytest.raises(ValueError, match="not in split"):
+        align(preds, store, limit=4)  # the first 4 frames only

@@ -279,6 +279,7 @@ class Store(Sequence):
         self._starts = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
         self._cache: OrderedDict[int, list[DrivingSample]] = OrderedDict()
         self._frame_index: tuple[np.ndarray, np.ndarray] | None = None
+        self._tokens: np.ndarray | None = None
         self.cache_shards = max(1, cache_shards)
 
     def __len__(self) -> int:
@@ -323,23 +324,37 @@ class Store(Sequence):
         for shard in range(len(self._files)):
             yield from self._load_shard(shard)
 
-    def frame_index(self) -> tuple[np.ndarray, np.ndarray]:
-        """(scene (len,) str, timestamp (len,) float64) of every sample, in store order. Reads only
-        those two arrays of each shard (an npz member is decompressed on its own), never the sensors."""
-        if self._frame_index is None:
-            scenes, stamps = [], []
-            for shard, path in enumerate(self._files):
-                try:
-                    with np.load(path, allow_pickle=False) as npz:
-                        scenes.append(npz["scene"])
-                        stamps.append(npz["timestamp"].astype(np.float64))
-                except (zipfile.BadZipFile, zlib.error, ValueError, KeyError, OSError, EOFError) as e:
-                    raise StoreError(f"shard {path} cannot be read ({type(e).__name__}: {e}); regenerate the split") from None
-                if len(scenes[-1]) != self._counts[shard] or len(stamps[-1]) != self._counts[shard]:
-                    raise StoreError(f"shard {path} lists {len(scenes[-1])} scenes for {self._counts[shard]} samples "
+    def _small_arrays(self, names: tuple[str, ...]) -> list[np.ndarray]:
+        """The per-sample arrays ``names`` of every shard, concatenated in store order. Reads only
+        those members of each shard (an npz member is decompressed on its own), never the sensors."""
+        parts: list[list[np.ndarray]] = [[] for _ in names]
+        for shard, path in enumerate(self._files):
+            try:
+                with np.load(path, allow_pickle=False) as npz:
+                    arrays = [npz[name] for name in names]
+            except (zipfile.BadZipFile, zlib.error, ValueError, KeyError, OSError, EOFError) as e:
+                raise StoreError(f"shard {path} cannot be read ({type(e).__name__}: {e}); regenerate the split") from None
+            for name, array, part in zip(names, arrays, parts):
+                if len(array) != self._counts[shard]:
+                    raise StoreError(f"shard {path} lists {len(array)} {name}s for {self._counts[shard]} samples "
                                      f"(field 'shards.{shard}.num_samples' of {path.parent}/manifest.json); regenerate the split")
-            self._frame_index = (np.concatenate(scenes).astype(np.str_), np.concatenate(stamps))
+                part.append(array)
+        return [np.concatenate(part) if part else np.zeros(0) for part in parts]
+
+    def frame_index(self) -> tuple[np.ndarray, np.ndarray]:
+        """(scene (len,) str, timestamp (len,) float64) of every sample, in store order, from those
+        two arrays of each shard alone (cached)."""
+        if self._frame_index is None:
+            scenes, stamps = self._small_arrays(("scene", "timestamp"))
+            self._frame_index = (scenes.astype(np.str_), stamps.astype(np.float64))
         return self._frame_index
+
+    def tokens(self) -> np.ndarray:
+        """(len,) str: the token of every sample, in store order, from each shard's token array
+        alone (cached): listing a nuScenes-sized split's tokens decodes no sample."""
+        if self._tokens is None:
+            self._tokens = self._small_arrays(("token",))[0].astype(np.str_)
+        return self._tokens
 
     def scene_starts(self) -> np.ndarray:
         """(len,) bool: sample i is the first of its scene (scenes are consecutive in a store)."""

@@ -13,7 +13,10 @@ class TrainConfig:
     ``max_steps`` > 0 overrides ``epochs``. ``val_every_epochs``: a val pass (loss and plan L2)
     after every N epochs and at the end, written to the log and TensorBoard only: it never
     chooses a checkpoint. ``checkpoint_every_steps`` bounds the work lost to an interruption.
-    ``threads`` 0 leaves torch's default.
+    ``threads`` > 0 sets torch's CPU threads for the run and wins over the command's ``--threads``;
+    0 (the default) keeps ``--threads`` (its default: ``OMP_NUM_THREADS``, else the cores the
+    process may use; causalvad/threads.py). ``amp``: ``none`` (fp32) or ``bf16`` (autocast of the
+    forward and the loss, on CPU or CUDA; engine/precision.py).
 
     Checkpoint protocol (engine/selection.py). The checkpoint every command scores by default is
     the final one, ``last.pt`` (VAD reports the last epoch). ``select_on``:
@@ -42,6 +45,7 @@ class TrainConfig:
     max_val_samples: int = 0  # 0 = the whole val split
     threads: int = 0
     device: str = "auto"  # auto | cpu | cuda
+    amp: str = "none"  # none | bf16: autocast of the forward and the loss (engine/precision.py)
     ego_dropout: float = 0.0  # probability of zeroing a sample's ego status in training (engine/ego_dropout.py)
     # VAD's queue: a temporal model trains on each frame with the previous BEV chained, without
     # gradient, over the up to queue_length-1 frames before it in its scene (engine/temporal_queue.py);
@@ -87,6 +91,8 @@ def check_train_config(cfg: TrainConfig) -> None:
         bad("ego_dropout", "a probability in [0, 1]")
     if cfg.device not in ("auto", "cpu", "cuda"):
         bad("device", "auto, cpu or cuda")
+    if cfg.amp not in ("none", "bf16"):
+        bad("amp", "none (fp32) or bf16 (bfloat16 autocast)")
     if cfg.select_on not in SELECT_ON:
         bad("select_on", "none (report the final checkpoint, no selection) or train_holdout (select on scenes "
                          "held out of train); selecting on val or any scored split is not offered")

@@ -1,4 +1,5 @@
-"""Parameters by stage and forward latency (median of repeated batch-1 runs) on this machine."""
+"""Parameters by stage and forward latency (median of repeated batch-1 runs) on this machine: CPU or
+CUDA, fp32 or bf16 autocast (`causalvad profile --device cuda --amp bf16`)."""
 
 from __future__ import annotations
 
@@ -54,34 +55,81 @@ def camera_rig(height: int, width: int):
     return intrinsics[None], cam2ego[None]
 
 
+def _sync(device) -> None:
+    if torch.device(device).type == "cuda":
+        torch.cuda.synchronize(device)
+
+
 @torch.no_grad()
-def latency_ms(model: torch.nn.Module, inputs, repeats: int = 10, warmup: int = 2) -> float:
+def latency_ms(model: torch.nn.Module, inputs, repeats: int = 10, warmup: int = 2, device="cpu", amp: str = "none") -> float:
+    """Median wall time (ms) of ``repeats`` forwards of ``model`` on ``inputs`` after ``warmup``
+    untimed ones, on ``device`` (CUDA work is synchronised before each clock read) under ``amp``."""
+    from causalvad.engine.precision import autocast
+
     model.eval()
-    for _ in range(warmup):
-        model(inputs)
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        model(inputs)
-        times.append((time.perf_counter() - start) * 1000.0)
+    with autocast(device, amp):
+        for _ in range(warmup):
+            model(inputs)
+        _sync(device)
+        times = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            model(inputs)
+            _sync(device)
+            times.append((time.perf_counter() - start) * 1000.0)
     return statistics.median(times)
 
 
-def profile(cfg: RunConfig, repeats: int = 10, compare_scis: bool = True) -> dict:
+def _machine(device) -> str:
+    device = torch.device(device)
+    if device.type == "cuda":
+        return f"{torch.cuda.get_device_name(device)}, CUDA {torch.version.cuda}, torch {torch.__version__}"
+    return f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} threads, torch {torch.__version__}"
+
+
+def profile(cfg: RunConfig, repeats: int = 10, compare_scis: bool = True, device="cpu", amp: str = "none",
+            warmup: int | None = None) -> dict:
     """Parameters and latency of ``cfg`` and, side by side in the same process, of the same
-    model with SCIS (both PDM and IDM) attached, so the overhead is measured on one machine."""
+    model with SCIS (both PDM and IDM) attached, so the overhead is measured on one machine.
+
+    ``device`` cpu or cuda; ``amp`` none (fp32) or bf16 (autocast); ``warmup`` untimed forwards
+    (default 2 on CPU, 5 on CUDA: cuDNN picks its kernels on the first ones). Each model's entry
+    has latency_ms, fps (1000 / latency) and, on CUDA, peak_memory_mib (the most memory torch
+    held during that model's forwards, its weights included)."""
     import dataclasses
 
+    from causalvad.engine.precision import check_amp
+
+    check_amp(amp, "--amp")
+    asked = device
+    try:
+        device = torch.device(device)
+    except RuntimeError:
+        device = None
+    if device is None or device.type not in ("cpu", "cuda"):
+        raise ValueError(f"--device is {str(asked)!r}; expected cpu or cuda (cuda:N for one of several GPUs)")
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"--device {device}: torch {torch.__version__} sees no CUDA device on this machine")
+    warmup = (5 if device.type == "cuda" else 2) if warmup is None else warmup
     torch.manual_seed(0)
-    result = {"machine": f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} threads, torch {torch.__version__}",
-              "preset": cfg.preset, "repeats": repeats}
+    result = {"machine": _machine(device), "device": str(device), "amp": amp, "preset": cfg.preset, "repeats": repeats}
     variants = [("VAD", dataclasses.replace(cfg, scis=dataclasses.replace(cfg.scis, mode="none")))]
     if compare_scis:
         variants.append(("CausalVAD", dataclasses.replace(cfg, scis=dataclasses.replace(cfg.scis, mode="both"))))
-    inputs = dummy_inputs(cfg)
+    inputs = dummy_inputs(cfg).to(device)
     for name, variant in variants:
         model = build_model(variant)
-        result[name] = {"parameters": count_parameters(model), "latency_ms": latency_ms(model, inputs, repeats)}
+        entry = {"parameters": count_parameters(model)}
+        model = model.to(device)
+        if device.type == "cuda":
+            torch.cuda.empty_cache()
+            torch.cuda.reset_peak_memory_stats(device)
+        entry["latency_ms"] = latency_ms(model, inputs, repeats, warmup=warmup, device=device, amp=amp)
+        entry["fps"] = 1000.0 / entry["latency_ms"]
+        if device.type == "cuda":
+            entry["peak_memory_mib"] = torch.cuda.max_memory_allocated(device) / 2**20
+        result[name] = entry
+        del model
     if compare_scis:
         base, scis = result["VAD"], result["CausalVAD"]
         result["overhead"] = {
@@ -93,12 +141,17 @@ def profile(cfg: RunConfig, repeats: int = 10, compare_scis: bool = True) -> dic
 
 
 def format_profile(result: dict) -> str:
-    lines = [f"preset {result['preset']} on {result['machine']} (median of {result['repeats']} batch-1 forwards)"]
+    amp = f", {result['amp']} autocast" if result.get("amp", "none") != "none" else ""
+    lines = [f"preset {result['preset']} on {result['machine']} ({result.get('device', 'cpu')}{amp}; median of "
+             f"{result['repeats']} batch-1 forwards)"]
     names = [n for n in ("VAD", "CausalVAD") if n in result]
     lines.append(f"{'stage':<14}" + "".join(f"{n:>14}" for n in names))
     for stage in (*STAGES, "total"):
         lines.append(f"{stage:<14}" + "".join(f"{result[n]['parameters'][stage] / 1e6:>13.3f}M" for n in names))
     lines.append(f"{'latency':<14}" + "".join(f"{result[n]['latency_ms']:>12.1f}ms" for n in names))
+    lines.append(f"{'FPS':<14}" + "".join(f"{1000.0 / result[n]['latency_ms']:>14.1f}" for n in names))
+    if all("peak_memory_mib" in result[n] for n in names):
+        lines.append(f"{'peak memory':<14}" + "".join(f"{result[n]['peak_memory_mib']:>11.0f}MiB" for n in names))
     if "overhead" in result:
         o = result["overhead"]
         lines.append(f"SCIS overhead: {o['parameters'] / 1e6:+.3f} M parameters, {o['latency_ms']:+.1f} ms ({o['latency_pct']:+.1f} %)")

@@ -32,6 +32,7 @@ from causalvad.engine.build import build_model, parameter_groups
 from causalvad.engine.checkpoint import load_model_state, save_checkpoint
 from causalvad.engine.config import check_train_config
 from causalvad.engine.ego_dropout import drop_ego_status, ego_dropout_mask
+from causalvad.engine.precision import autocast
 from causalvad.engine.resume import check_resumed_dictionary, decide_resume, prepare_dictionary
 from causalvad.engine.schedule import lr_factor
 from causalvad.engine.selection import SELECTED_NAME, IndexSampler, prepare_selection, score_holdout
@@ -266,9 +267,10 @@ def train(cfg: RunConfig, data_dir, out_dir, resume: bool = False, dictionary_pa
                     dropped = ego_dropout_mask(len(batch), cfg.train.ego_dropout, cfg.train.seed, step).to(info.device)
                     inputs = drop_ego_status(inputs, dropped)
                 inputs, prev_bev = queue.prepare(model, chunk, inputs, info.device, dropped)  # no_grad, eval mode
-                outputs = ddp_model(inputs, prev_bev=prev_bev)
-                _check_finite_outputs(outputs, step)
-                terms = vad_loss(outputs, batch.targets, cfg.model.loss)
+                with autocast(info.device, cfg.train.amp):  # train.amp=bf16: bfloat16 autocast (engine/precision.py)
+                    outputs = ddp_model(inputs, prev_bev=prev_bev)
+                    _check_finite_outputs(outputs, step)
+                    terms = vad_loss(outputs, batch.targets, cfg.model.loss)
                 _check_finite(terms, step)
                 optimizer.zero_grad(set_to_none=True)
                 terms["total"].backward()

@@ -124,9 +124,11 @@ def align(predictions: dict, store, limit: int = 0, allow_partial: bool = True,
           source: str = "predictions") -> tuple[list, np.ndarray, np.ndarray]:
     """Samples of ``store`` in the order of ``predictions['token']``. Every token must exist
     and appear once; unless ``allow_partial``, every frame of the split (its first ``limit``)
-    must be predicted."""
+    must be predicted. The split's tokens come from its shards' token arrays where the store can
+    read them alone (``Store.tokens``); only the predicted samples are decoded."""
     n = min(len(store), limit) if limit > 0 else len(store)
-    index = {store[i].token: i for i in range(n)}
+    stored = store.tokens()[:n] if callable(getattr(store, "tokens", None)) else [store[i].token for i in range(n)]
+    index = {str(t): i for i, t in enumerate(stored)}
     tokens = [str(t) for t in predictions["token"]]
     missing = [t for t in tokens if t not in index]
     if missing:
