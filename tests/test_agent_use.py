@@ -122,3 +122,20 @@ def test_motion_reads_only_confident_map_elements_near_each_agent():
     assert not torch.allclose(base.trajs_rel, other.trajs_rel, atol=1e-4)
     with pytest.raises(ValueError, match="map_scores"):
         motion(objects, elements, agent_xy, points)
+
+
+def test_motion_map_attention_per_agent_equals_one_query_at_a_time():
+    """The K modes share their agent's keys; batching them must not mix queries."""
+    motion = _model().motion
+    b, q, m, d = 2, 16, 8, 32
+    queries, elements = torch.randn(b, q * motion.k, d), torch.randn(b, m, d)
+    agent_xy, points, scores = torch.rand(b, q, 2), torch.rand(b, m, 20, 2), torch.rand(b, m)
+    with torch.no_grad():
+        batched = motion.near_map(queries, elements, agent_xy, points, scores)
+        alone = []
+        for i in range(q * motion.k):
+            agent = i // motion.k
+            single = motion.near_map(queries[:, agent * motion.k:(agent + 1) * motion.k], elements,
+                                     agent_xy[:, agent:agent + 1], points, scores)
+            alone.append(single[:, i % motion.k:i % motion.k + 1])
+    assert torch.allclose(batched, torch.cat(alone, 1), atol=1e-5)

@@ -98,7 +98,8 @@ class MotionDecoder(nn.Module):
 
     def near_map(self, motion, map_elements, agent_xy, map_points, map_scores):
         """VAD's per-agent map selection: motion (B,Q*K,D) -> its agent-map output (B,Q*K,D).
-        Each of the Q*K motion queries attends to its own agent's M+1 keys (masked as above)."""
+        Each of the Q*K motion queries attends to its own agent's M+1 keys (masked as above); the
+        K modes of an agent share those keys, so attention runs per agent with K queries."""
         b, m, d = map_elements.shape
         q = agent_xy.shape[1]
         ego = map_points.new_tensor([0.5, 0.5])
@@ -110,12 +111,11 @@ class MotionDecoder(nn.Module):
         key_pos = self.map_pos(torch.cat([rel, null_rel], 2))  # (B,Q,M+1,D)
         keys = torch.cat([map_elements, map_elements.new_zeros(b, 1, d)], 1)  # (B,M+1,D)
         ignore = torch.cat([ignore, ignore.new_zeros(b, q, 1)], 2)
-        n = q * self.k
-        per_query = lambda x: x[:, :, None].expand(-1, -1, self.k, *x.shape[2:]).reshape(b * n, *x.shape[2:])  # noqa: E731
-        keys = keys[:, None].expand(-1, n, -1, -1).reshape(b * n, m + 1, d)
-        query_pos = self.map_pos(motion.new_zeros(1, 1, 2)).expand(b * n, 1, d)  # the agent at its own origin
-        out, _ = self.agent_map(motion.reshape(b * n, 1, d), keys, keys, query_pos, per_query(key_pos), key_padding_mask=per_query(ignore))
-        return out.view(b, n, d)
+        keys = keys[:, None].expand(-1, q, -1, -1).reshape(b * q, m + 1, d)
+        query_pos = self.map_pos(motion.new_zeros(1, 1, 2)).expand(b * q, self.k, d)  # the agent at its own origin
+        out, _ = self.agent_map(motion.reshape(b * q, self.k, d), keys, keys, query_pos, key_pos.reshape(b * q, m + 1, d),
+                                key_padding_mask=ignore.reshape(b * q, m + 1))
+        return out.reshape(b, q * self.k, d)
 
     def forward(self, objects: torch.Tensor, map_elements: torch.Tensor, agent_xy: torch.Tensor, map_points: torch.Tensor,
                 map_scores: torch.Tensor | None = None) -> MotionOutputs:
