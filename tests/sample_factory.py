@@ -44,3 +44,18 @@ def make_sample(index: int = 0, n_boxes: int = 3, n_map: int = 2, speed: float =
         cam2ego=np.tile(np.eye(4), (6, 1, 1)) if images else None,
         context={"split": "test", "intersection": bool(index % 2)},
     )
+
+
+def write_store(root, counts: dict, frames_per_scene: int = 4, num_shards: int = 1, speed=lambda i: 2.0 + i):
+    """A store at ``root`` with ``counts[split]`` samples per split, scenes of ``frames_per_scene``
+    frames named ``{split}-{k}``, split evenly over ``num_shards`` shards; ``speed(i)`` m/s."""
+    from causalvad.data.store import StoreWriter
+
+    for split, n in counts.items():
+        writer = StoreWriter(root, split, {"test": True}, num_shards=num_shards)
+        samples = [make_sample(i, scene=f"{split}-{i // frames_per_scene}", speed=speed(i)) for i in range(n)]
+        step = -(-n // num_shards)
+        for shard in range(num_shards):
+            writer.write_shard(shard, samples[shard * step:(shard + 1) * step])
+        writer.finish()
+    return root

@@ -7,11 +7,11 @@ import os
 
 import pytest
 import torch
-from sample_factory import make_sample
+from sample_factory import write_store
 
 from causalvad.cli import main
 from causalvad.config import run_preset
-from causalvad.data.store import StoreWriter, open_store
+from causalvad.data.store import open_store
 from causalvad.engine.checkpoint import CheckpointError, check_scorable, load_checkpoint, selected_on
 from causalvad.engine.config import TrainConfig, check_train_config
 from causalvad.engine.selection import IndexSampler, holdout_scenes, prepare_selection, split_by_scene
@@ -23,14 +23,8 @@ SCENES, FRAMES = 4, 4  # train: 4 scenes of 4 frames
 
 @pytest.fixture(scope="module")
 def store_dir(tmp_path_factory):
-    root = tmp_path_factory.mktemp("store")
-    for split, n in (("train", SCENES * FRAMES), ("val", 4), ("cf_other", 4)):
-        writer = StoreWriter(root, split, {"test": True}, num_shards=2)
-        samples = [make_sample(i, scene=f"{split}-{i // FRAMES}", speed=3.0 + i % 3) for i in range(n)]
-        writer.write_shard(0, samples[: n // 2])
-        writer.write_shard(1, samples[n // 2:])
-        writer.finish()
-    return root
+    return write_store(tmp_path_factory.mktemp("store"), {"train": SCENES * FRAMES, "val": 4, "cf_other": 4},
+                       frames_per_scene=FRAMES, num_shards=2, speed=lambda i: 3.0 + i % 3)
 
 
 def _cfg(*extra):

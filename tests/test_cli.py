@@ -3,22 +3,16 @@
 import json
 
 import pytest
-from sample_factory import make_sample
+from sample_factory import write_store
 
 from causalvad.cli import main
-from causalvad.data.store import StoreWriter
 
 COMMON = ["--preset", "smoke", "--quiet", "train.batch_size=2", "train.threads=1"]
 
 
 @pytest.fixture(scope="module")
 def store_dir(tmp_path_factory):
-    root = tmp_path_factory.mktemp("store")
-    for split, n in (("train", 8), ("val", 4)):
-        writer = StoreWriter(root, split, {"test": True}, num_shards=1)
-        writer.write_shard(0, [make_sample(i, scene=f"{split}-{i // 4}", speed=2.0 + i) for i in range(n)])
-        writer.finish()
-    return root
+    return write_store(tmp_path_factory.mktemp("store"), {"train": 8, "val": 4})
 
 
 @pytest.mark.parametrize("command", ["generate", "world-stats", "show", "train", "predict", "build-dictionary",

@@ -6,7 +6,7 @@ import sys
 
 import pytest
 import torch
-from sample_factory import make_sample
+from sample_factory import make_sample, write_store
 
 from causalvad.config import load_run_config, run_preset
 from causalvad.data.store import StoreWriter
@@ -18,14 +18,7 @@ from causalvad.engine.train import NonFiniteLossError, train
 
 @pytest.fixture(scope="module")
 def store_dir(tmp_path_factory):
-    root = tmp_path_factory.mktemp("store")
-    for split, n in (("train", 8), ("val", 4)):
-        writer = StoreWriter(root, split, {"test": True}, num_shards=2)
-        samples = [make_sample(i, scene=f"{split}-{i // 4}", speed=3.0 + i % 3) for i in range(n)]
-        writer.write_shard(0, samples[: n // 2])
-        writer.write_shard(1, samples[n // 2:])
-        writer.finish()
-    return root
+    return write_store(tmp_path_factory.mktemp("store"), {"train": 8, "val": 4}, num_shards=2, speed=lambda i: 3.0 + i % 3)
 
 
 def _cfg(steps=4, **extra):

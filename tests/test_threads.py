@@ -6,11 +6,10 @@ import os
 
 import pytest
 import torch
-from sample_factory import make_sample
+from sample_factory import write_store
 
 import causalvad.threads as threads
 from causalvad.cli import main
-from causalvad.data.store import StoreWriter
 
 
 @pytest.fixture
@@ -27,12 +26,7 @@ def no_cgroup(monkeypatch, tmp_path):
 
 @pytest.fixture(scope="module")
 def store_dir(tmp_path_factory):
-    root = tmp_path_factory.mktemp("store")
-    for split, n in (("train", 4), ("val", 4)):
-        writer = StoreWriter(root, split, {"test": True}, num_shards=1)
-        writer.write_shard(0, [make_sample(i, scene=f"{split}-0", speed=2.0 + i) for i in range(n)])
-        writer.finish()
-    return root
+    return write_store(tmp_path_factory.mktemp("store"), {"train": 4, "val": 4})
 
 
 @pytest.mark.parametrize("value, expected", [("3", 3), ("1", 1), ("4,2", 4), (" 2 ", 2)])
