@@ -35,10 +35,6 @@ CAMERAS = ("CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_FRONT_LEFT", "CAM_BACK", "CAM_BA
 COLLISION_CLASSES = tuple(
     i for i, name in enumerate(DETECTION_CLASSES) if name not in ("barrier", "traffic_cone")
 )
-# Classes whose predictions count as "vehicles" for VAD's ego-agent collision loss.
-VEHICLE_CLASSES = tuple(
-    DETECTION_CLASSES.index(n) for n in ("car", "truck", "construction_vehicle", "bus", "trailer", "motorcycle", "bicycle")
-)
 
 COMMAND_THRESHOLD_M = 2.0
 

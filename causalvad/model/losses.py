@@ -19,7 +19,7 @@ meant to reproduce VAD-tiny's training signal; the old variants stay for compari
   constraint_detach_perception=False  the constraint losses back-propagate into map points, box
                                       centres and agent trajectories (True: read detached)
   collision_classes                   car, truck, construction_vehicle, bus, trailer (VAD: index
-                                      <= 4; ``geometry.VEHICLE_CLASSES`` also has motorcycle, bicycle)
+                                      <= 4; our former list also had motorcycle and bicycle)
   motion_best_mode_at="final"         best mode by the masked distance at the final step
                                       ("last_valid": at each agent's last valid step)
   map_polygon_both_directions=False   polygon GT orders: P-1 shifts, one direction (VAD's v2)
@@ -216,16 +216,24 @@ def segments_intersect(p0, p1, q0, q1) -> torch.Tensor:
     return (det != 0) & (t1 >= 0) & (t1 <= 1) & (t2 >= 0) & (t2 <= 1)
 
 
+def instance_distance(plan, map_points_m, keep) -> torch.Tensor:
+    """plan (B,T,2); map_points_m (B,M,P,2); keep (B,M) bool -> (B,T,M): each step's distance (m)
+    to the nearest point of each kept instance, inf for the others."""
+    dist = torch.linalg.norm(plan[:, :, None, None, :] - map_points_m[:, None], dim=-1)  # (B,T,M,P)
+    return dist.masked_fill(~keep[:, None, :, None], float("inf")).min(-1)[0]
+
+
 @torch.no_grad()
-def boundary_crossed(plan, map_points_m, keep) -> torch.Tensor:
+def boundary_crossed(plan, map_points_m, keep, instance_dist=None) -> torch.Tensor:
     """plan (B,T,2); map_points_m (B,M,P,2); keep (B,M) bool (the boundaries in use) -> (B,T) bool,
     True from the first step on whose segment (from the previous step; from the origin for the
     first) intersects a segment of the boundary nearest to that step's position (VAD's
-    ``plan_map_bound_loss``: only that nearest instance is tested)."""
-    b, t, _ = plan.shape
-    dist = torch.linalg.norm(plan[:, :, None, None, :] - map_points_m[:, None], dim=-1)  # (B,T,M,P)
-    dist = dist.masked_fill(~keep[:, None, :, None], float("inf")).min(-1)[0]  # (B,T,M)
-    nearest = map_points_m[torch.arange(b, device=plan.device)[:, None], dist.argmin(-1)]  # (B,T,P,2)
+    ``plan_map_bound_loss``: only that nearest instance is tested). ``instance_dist`` (B,T,M):
+    ``instance_distance`` of the same inputs, when the caller has it already."""
+    b = plan.shape[0]
+    if instance_dist is None:
+        instance_dist = instance_distance(plan, map_points_m, keep)
+    nearest = map_points_m[torch.arange(b, device=plan.device)[:, None], instance_dist.argmin(-1)]  # (B,T,P,2)
     start = torch.cat([torch.zeros_like(plan[:, :1]), plan[:, :-1]], 1)
     hit = segments_intersect(start[:, :, None], plan[:, :, None], nearest[:, :, :-1], nearest[:, :, 1:]).any(-1)
     hit &= keep.any(-1)[:, None]
@@ -237,11 +245,11 @@ def ego_boundary_loss(plan, map_points_m, boundary_score, mask, threshold=0.5, m
     Per step max(0, margin - distance to the nearest point of a boundary with score >= threshold);
     with ``crossing_rule`` 0 from the step on where the plan crosses a boundary (``boundary_crossed``)."""
     keep = boundary_score >= threshold
-    dist = torch.linalg.norm(plan[:, :, None, None, :] - map_points_m[:, None], dim=-1)  # (B,T,M,P)
-    nearest = dist.masked_fill(~keep[:, None, :, None], float("inf")).flatten(2).min(-1)[0]  # (B,T)
-    per_step = F.relu(margin - nearest)
+    per_instance = instance_distance(plan, map_points_m, keep)  # (B,T,M)
+    per_step = F.relu(margin - per_instance.min(-1)[0])
     if crossing_rule:
-        per_step = per_step.masked_fill(boundary_crossed(plan.detach(), map_points_m.detach(), keep), 0.0)
+        crossed = boundary_crossed(plan.detach(), map_points_m.detach(), keep, per_instance.detach())
+        per_step = per_step.masked_fill(crossed, 0.0)
     return masked_step_mean(per_step, mask)
 
 
