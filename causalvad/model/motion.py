@@ -86,10 +86,12 @@ class MotionDecoder(nn.Module):
         self.mode_embed = nn.Embedding(self.k, d)
         self.agent_pos = point_mlp(2, d)
         self.agent_agent = AttentionLayer(d, cfg.num_heads, cfg.ffn_dim, cfg.dropout)
-        self.polyline = PolylineEncoder(d)
         self.map_keys = cfg.motion_map_keys
         self.map_threshold, self.map_distance = cfg.motion_map_threshold, cfg.motion_map_distance
-        self.map_pos = point_mlp(2, d)  # relative position of a map element to the agent (near_confident)
+        # map keys' position embedding: the element's position relative to the agent (near_confident)
+        # or the polyline encoding of its absolute points (all); only the one in use is built
+        self.map_pos = point_mlp(2, d) if self.map_keys == "near_confident" else None
+        self.polyline = PolylineEncoder(d) if self.map_keys == "all" else None
         self.agent_map = AttentionLayer(d, cfg.num_heads, cfg.ffn_dim, cfg.dropout)
         self.traj_head = nn.Sequential(nn.Linear(2 * d, 2 * d), nn.ReLU(inplace=True), nn.Linear(2 * d, self.t * 2))
         self.score_head = nn.Sequential(nn.Linear(2 * d, 2 * d), nn.LayerNorm(2 * d), nn.ReLU(inplace=True), nn.Linear(2 * d, 1))
