@@ -103,13 +103,6 @@ class IndexSampler(DistributedSampler):
         return iter([self.frame_indices[i] for i in super().__iter__()])
 
 
-def score_holdout(model, holdout, cfg, device) -> dict:
-    """The holdout pass: ``evaluate_loss`` over the held-out frames, keys ``holdout/...``."""
-    from causalvad.engine.train import evaluate_loss
-
-    return {"holdout/" + k.split("/", 1)[1]: v for k, v in evaluate_loss(model, holdout, cfg, device).items()}
-
-
 class Selection:
     """Where ``select_on`` stands: the best holdout score and its step; a plain dict in every checkpoint."""
 

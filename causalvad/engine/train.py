@@ -35,7 +35,7 @@ from causalvad.engine.ego_dropout import drop_ego_status, ego_dropout_mask
 from causalvad.engine.precision import autocast
 from causalvad.engine.resume import check_resumed_dictionary, decide_resume, prepare_dictionary
 from causalvad.engine.schedule import lr_factor
-from causalvad.engine.selection import SELECTED_NAME, IndexSampler, prepare_selection, score_holdout
+from causalvad.engine.selection import SELECTED_NAME, IndexSampler, prepare_selection
 from causalvad.engine.temporal_queue import TemporalQueue
 
 
@@ -165,6 +165,11 @@ def evaluate_loss(model, store, cfg: RunConfig, device) -> dict:
     result = {f"val/{k}": v / max(1, batches) for k, v in sums.items()}
     result["val/plan_l2"] = l2_sum / max(1, l2_count)
     return result
+
+
+def score_holdout(model, holdout, cfg: RunConfig, device) -> dict:
+    """The holdout pass (engine/selection.py): ``evaluate_loss`` over the held-out train frames, keys ``holdout/...``."""
+    return {"holdout/" + k.split("/", 1)[1]: v for k, v in evaluate_loss(model, holdout, cfg, device).items()}
 
 
 def train(cfg: RunConfig, data_dir, out_dir, resume: bool = False, dictionary_path=None, progress: bool = True) -> dict:
