@@ -18,7 +18,8 @@ Per scored frame, from one clean pass and one ablated pass through the planning 
                        agent move 0 by construction and are left out of its mean.
 
 ``agent_use(model, store)`` returns the per-frame arrays; ``summarize_agent_use`` the means with a
-scene-bootstrap interval. The model is reached only through its sites (``reliance.py``).
+95 % interval from the audit's bootstrap (``estimate.py``) over scenes. The model is reached only
+through its sites (``reliance.py``).
 """
 
 from __future__ import annotations
@@ -88,18 +89,16 @@ def agent_use(model, store, limit: int = 0, max_dist_m: float = MAX_DIST_M, prog
     return out
 
 
-def _scene_bootstrap(values: np.ndarray, scenes: np.ndarray, replicates: int, seed: int) -> tuple[float, float]:
-    """95 % interval of the mean, scenes resampled with replacement (frames of a drive are not independent)."""
-    names = np.unique(scenes)
-    if len(names) < 2:
-        return (float("nan"), float("nan"))
-    sums = np.array([values[scenes == s].sum() for s in names])
-    counts = np.array([(scenes == s).sum() for s in names])
-    rng = np.random.default_rng(seed)
-    pick = rng.integers(0, len(names), size=(replicates, len(names)))
-    means = sums[pick].sum(1) / np.maximum(counts[pick].sum(1), 1)
-    lo, hi = np.percentile(means, [2.5, 97.5])
-    return float(lo), float(hi)
+def scene_mean_interval(values: np.ndarray, scenes: np.ndarray, replicates: int, seed: int) -> dict:
+    """{'value', 'ci'} of the frame mean, with scenes (not frames) resampled by the audit's
+    bootstrap (``estimate.ratio`` of the per-scene means weighted by their frame counts): the
+    frames of one drive are not independent."""
+    from causalvad.audit.estimate import interval, ratio
+
+    names, inverse, counts = np.unique(scenes, return_inverse=True, return_counts=True)
+    means = np.bincount(inverse, weights=values, minlength=len(names)) / counts
+    est = interval(ratio(means, counts.astype(np.float64)), n_boot=replicates if len(names) > 1 else 0, seed=seed)
+    return {"value": est["value"], "ci": [np.nan if c is None else c for c in est["ci"]]}
 
 
 SUMMARY_KEYS = ("share_matched", "uniform_share", "entropy", "max_weight", "removed_m")
@@ -117,6 +116,5 @@ def summarize_agent_use(arrays: dict, replicates: int = 1000, seed: int = 0) -> 
         if not keep.any():
             out[key] = {"value": float("nan"), "ci": [float("nan"), float("nan")], "frames": 0}
             continue
-        out[key] = {"value": float(v[keep].mean()), "ci": list(_scene_bootstrap(v[keep], scenes[keep], replicates, seed)),
-                    "frames": int(keep.sum())}
+        out[key] = {**scene_mean_interval(v[keep], scenes[keep], replicates, seed), "frames": int(keep.sum())}
     return out
