@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 
 from causalvad.config import ConfigError, apply_overrides, load_yaml, run_preset
@@ -229,6 +229,7 @@ def _flips(size: int):
 
 @FAST
 @given(_flips(len(STORE_FILES[SHARD])), st.booleans())
+@example(flips=[(2653, 1)], verify=False)  # a .npy header byte: numpy's header parser raised tokenize.TokenError
 def test_flipped_shard_bytes_give_a_store_error_or_the_exact_samples(flips, verify):
     from causalvad.data.store import StoreError
 

@@ -21,6 +21,7 @@ import contextlib
 import io
 import json
 import os
+import tokenize
 import zipfile
 import zlib
 from collections import OrderedDict
@@ -47,6 +48,13 @@ _SENSORS = ("raster", "images", "intrinsics", "cam2ego")
 
 class StoreError(ValueError):
     """A store on disk is missing, incomplete, corrupt or does not match what was asked."""
+
+
+# What damaged shard bytes surface as, from a zip header, the deflate stream or a .npy header
+# (numpy parses the header with ast.literal_eval: a flipped byte there can give SyntaxError or
+# tokenize.TokenError); every reader of a shard turns them into a StoreError naming the file.
+DAMAGED_SHARD_ERRORS = (zipfile.BadZipFile, zlib.error, NotImplementedError, RuntimeError, ValueError, KeyError, OSError,
+                        IndexError, TypeError, EOFError, SyntaxError, tokenize.TokenError)
 
 
 def _pack(samples: list[DrivingSample]) -> dict[str, np.ndarray]:
@@ -296,9 +304,7 @@ class Store(Sequence):
         try:
             with np.load(path, allow_pickle=False) as npz:
                 samples = _unpack({k: npz[k] for k in npz.files})
-        except (zipfile.BadZipFile, zlib.error, NotImplementedError, RuntimeError, ValueError, KeyError, OSError,
-                IndexError, TypeError, EOFError) as e:
-            # damaged bytes surface as any of these (a zip header, the deflate stream, the .npy header)
+        except DAMAGED_SHARD_ERRORS as e:
             raise StoreError(f"shard {path} cannot be read ({type(e).__name__}: {e}); regenerate the split") from None
         if len(samples) != self._counts[shard]:
             raise StoreError(f"shard {path} holds {len(samples)} samples but {path.parent}/manifest.json says "
@@ -332,7 +338,7 @@ class Store(Sequence):
             try:
                 with np.load(path, allow_pickle=False) as npz:
                     arrays = [npz[name] for name in names]
-            except (zipfile.BadZipFile, zlib.error, ValueError, KeyError, OSError, EOFError) as e:
+            except DAMAGED_SHARD_ERRORS as e:
                 raise StoreError(f"shard {path} cannot be read ({type(e).__name__}: {e}); regenerate the split") from None
             for name, array, part in zip(names, arrays, parts):
                 if len(array) != self._counts[shard]:
