@@ -31,6 +31,44 @@ def sample_values(value: torch.Tensor, locations: torch.Tensor, weights: torch.T
     return out.view(b, heads * dh, nq).transpose(1, 2)
 
 
+def project_channels(linear: nn.Linear, feature_map: torch.Tensor) -> torch.Tensor:
+    """``linear`` applied to every cell of ``feature_map`` (B,C,H,W) -> (B,C_out,H*W), channels first.
+
+    Equal to ``linear(feature_map.flatten(2).transpose(1, 2)).transpose(1, 2)``, but as one batched
+    matmul W (C_out,C) @ X (B,C,HW) with the bias fused it needs no transposed copy in or out: the
+    result views as (B,heads,Dh,H,W) for ``sample_values`` directly.
+    """
+    x = feature_map.flatten(2)
+    weight = linear.weight.expand(x.shape[0], -1, -1)
+    if linear.bias is None:
+        return torch.bmm(weight, x)
+    return torch.baddbmm(linear.bias[None, :, None].expand(x.shape[0], -1, x.shape[2]), weight, x)
+
+
+def sample_then_project(linear: nn.Linear, feature_map: torch.Tensor, locations: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """``sample_values(project_channels(linear, feature_map), locations, weights)`` computed in the other order.
+
+    feature_map (B,C,H,W); locations (B,Nq,heads,S,2) in [0,1]; weights (B,Nq,heads,S) -> (B,Nq,C_out).
+    Bilinear sampling and the weighted sum are linear, so each head's projection W_h (C_out/heads, C)
+    can act after them on the C-channel mixture: W_h sum_s w_s x(l_s) + b_h sum_s w_s m(l_s), where
+    m is the in-map mass of each sample (zero padding reads 0 where the projected map would read b).
+    It samples C channels per head instead of C/heads, but never projects the whole map: cheaper when
+    heads*Nq*S < H*W (detection: 800 samples against 2,500 cells on nano).
+    """
+    b, nq, heads, s, _ = locations.shape
+    c, h, w = feature_map.shape[1:]
+    grid = (2.0 * locations - 1.0).permute(0, 2, 1, 3, 4).reshape(b, heads * nq, s, 2)
+    wts = weights.permute(0, 2, 1, 3).reshape(b, 1, heads * nq, s)
+    sampled = F.grid_sample(feature_map, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+    mixed = (sampled * wts).sum(-1).view(b, c, heads, nq)  # (B,C,heads,Nq)
+    out = torch.einsum("hjc,bchn->bnhj", linear.weight.view(heads, -1, c), mixed)  # (B,Nq,heads,Dh)
+    if linear.bias is not None:
+        ones = feature_map.new_ones(1, 1, h, w).expand(b, 1, h, w)
+        mass = (F.grid_sample(ones, grid, mode="bilinear", padding_mode="zeros", align_corners=False) * wts).sum(-1)
+        out = out + linear.bias.view(heads, -1) * mass.view(b, heads, nq).transpose(1, 2)[..., None]
+    return out.reshape(b, nq, -1)
+
+
 def init_offset_bias(bias: torch.Tensor, heads: int, anchors: int, points: int) -> None:
     """Deformable DETR's start: head h looks along direction 2*pi*h/heads, point k at distance k+1 (cells)."""
     theta = torch.arange(heads, dtype=torch.float32) * (2.0 * math.pi / heads)
@@ -73,10 +111,11 @@ class DeformableAttention(nn.Module):
         q = query if query_pos is None else query + query_pos
         b, nq, _ = q.shape
         h, w = value.shape[-2:]
-        v = self.value_proj(value.flatten(2).transpose(1, 2))  # (B,HW,D)
-        v = v.transpose(1, 2).reshape(b, self.heads, self.dim // self.heads, h, w)
         loc = self.locations(q, reference, h, w)
         wts = self.weights(q).view(b, nq, self.heads, -1).softmax(-1)
+        if self.heads * nq * loc.shape[3] < h * w:  # fewer samples than cells: project the samples
+            return self.output_proj(sample_then_project(self.value_proj, value, loc, wts))
+        v = project_channels(self.value_proj, value).view(b, self.heads, self.dim // self.heads, h, w)
         return self.output_proj(sample_values(v, loc, wts))
 
 
