@@ -224,7 +224,7 @@ def _read_yaml(path: Path) -> dict:
 
 # ---- the run: what `causalvad train` resolves and saves as config.yaml ---------------------
 
-PRESETS = ("smoke", "nano", "tiny")
+PRESETS = ("smoke", "nano", "tiny", "sparse-smoke", "sparse-nano", "sparse-tiny")
 
 
 def _model_default():
@@ -256,7 +256,8 @@ class RunConfig:
 
 
 def run_preset(name: str, overrides: typing.Iterable[str] = ()) -> RunConfig:
-    """The preset ``name`` (smoke | nano | tiny) with ``key=value`` overrides applied."""
+    """The preset ``name`` (smoke | nano | tiny, or sparse-smoke | sparse-nano | sparse-tiny: SparseDrive
+    at those sizes, model.arch=sparsedrive) with ``key=value`` overrides applied."""
     from causalvad.engine.config import train_preset
     from causalvad.model.config import model_preset
     from causalvad.scis.config import SCISConfig

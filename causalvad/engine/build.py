@@ -8,16 +8,19 @@ from causalvad.config import RunConfig
 
 
 def build_model(cfg: RunConfig, dictionary=None, load_backbone_weights: bool = True) -> torch.nn.Module:
-    """VAD from ``cfg.model``; with ``cfg.scis.mode`` != none, PDM/IDM from ``dictionary`` at the sites.
+    """VAD (or, with ``model.arch=sparsedrive``, SparseDrive: causalvad/model/sparse/) from ``cfg.model``; with ``cfg.scis.mode`` != none, PDM/IDM from ``dictionary`` at the sites.
 
     ``dictionary`` may be None for a SCIS model whose weights (dictionary buffers included) come
     from a checkpoint next: a zero dictionary of the configured sizes holds their place.
     ``load_backbone_weights`` False: a checkpoint's state dict follows, so ``model.backbone_weights``
     (the ImageNet file) is not read and need not exist (the architecture is the same).
     """
-    from causalvad.model.vad import VAD
+    if cfg.model.arch == "sparsedrive":
+        from causalvad.model.sparse.model import SparseDrive as Planner
+    else:
+        from causalvad.model.vad import VAD as Planner
 
-    model = VAD(cfg.model, load_backbone_weights=load_backbone_weights)
+    model = Planner(cfg.model, load_backbone_weights=load_backbone_weights)
     if cfg.scis.mode != "none":
         from causalvad.scis.attach import attach_scis
         from causalvad.scis.dictionary import ConfounderDictionary
@@ -31,6 +34,19 @@ def build_model(cfg: RunConfig, dictionary=None, load_backbone_weights: bool = T
             )
         attach_scis(model, dictionary, cfg.scis)
     return model
+
+
+def loss_function(cfg: RunConfig):
+    """The training loss of ``cfg``'s planner, ``fn(outputs, targets) -> terms`` (with "total"):
+    VAD's ``vad_loss``; for SparseDrive ``sparse_loss`` (vad_loss plus its planning candidates and
+    ego status terms, causalvad/model/sparse/losses.py)."""
+    if cfg.model.arch == "sparsedrive":
+        from causalvad.model.sparse.losses import sparse_loss
+
+        return lambda outputs, targets: sparse_loss(outputs, targets, cfg.model)
+    from causalvad.model.losses import vad_loss
+
+    return lambda outputs, targets: vad_loss(outputs, targets, cfg.model.loss)
 
 
 def parameter_groups(model: torch.nn.Module, lr: float, backbone_lr_mult: float, weight_decay: float) -> list[dict]:

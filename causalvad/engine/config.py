@@ -113,6 +113,9 @@ def train_preset(name: str) -> TrainConfig:
         # tiny: VAD-tiny's schedule (8 GPUs x batch 1 in the paper; set batch_size per GPU); VAD-tiny's queue_length=3
         "tiny": TrainConfig(epochs=60, batch_size=1, warmup_steps=500, queue_length=3),
     }
+    # SparseDrive trains on the schedule of the VAD preset of its size
+    for size in ("smoke", "nano", "tiny"):
+        presets[f"sparse-{size}"] = presets[size]
     if name not in presets:
         raise ValueError(f"unknown train preset {name!r}; presets: {', '.join(presets)}")
     return presets[name]

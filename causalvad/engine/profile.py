@@ -11,7 +11,16 @@ import torch
 
 from causalvad.config import RunConfig
 from causalvad.engine.build import build_model
-from causalvad.model.vad import STAGES, count_parameters
+from causalvad.model.vad import count_parameters
+
+
+def _parameter_counter(cfg: RunConfig):
+    """``count_parameters`` of ``cfg``'s planner (VAD's stages, or SparseDrive's: model/sparse/model.py)."""
+    if cfg.model.arch == "sparsedrive":
+        from causalvad.model.sparse.model import count_parameters as count_sparse
+
+        return count_sparse
+    return count_parameters
 
 
 def dummy_inputs(cfg: RunConfig, batch_size: int = 1):
@@ -113,13 +122,17 @@ def profile(cfg: RunConfig, repeats: int = 10, compare_scis: bool = True, device
     warmup = (5 if device.type == "cuda" else 2) if warmup is None else warmup
     torch.manual_seed(0)
     result = {"machine": _machine(device), "device": str(device), "amp": amp, "preset": cfg.preset, "repeats": repeats}
+    # the entries keep their names VAD / CausalVAD (the baseline and +SCIS) whatever the planner;
+    # "arch" says which family the preset builds
+    result["arch"] = cfg.model.arch
+    counter = _parameter_counter(cfg)
     variants = [("VAD", dataclasses.replace(cfg, scis=dataclasses.replace(cfg.scis, mode="none")))]
     if compare_scis:
         variants.append(("CausalVAD", dataclasses.replace(cfg, scis=dataclasses.replace(cfg.scis, mode="both"))))
     inputs = dummy_inputs(cfg).to(device)
     for name, variant in variants:
         model = build_model(variant)
-        entry = {"parameters": count_parameters(model)}
+        entry = {"parameters": counter(model)}
         model = model.to(device)
         if device.type == "cuda":
             torch.cuda.empty_cache()
@@ -145,13 +158,15 @@ def format_profile(result: dict) -> str:
     lines = [f"preset {result['preset']} on {result['machine']} ({result.get('device', 'cpu')}{amp}; median of "
              f"{result['repeats']} batch-1 forwards)"]
     names = [n for n in ("VAD", "CausalVAD") if n in result]
-    lines.append(f"{'stage':<14}" + "".join(f"{n:>14}" for n in names))
-    for stage in (*STAGES, "total"):
-        lines.append(f"{stage:<14}" + "".join(f"{result[n]['parameters'][stage] / 1e6:>13.3f}M" for n in names))
-    lines.append(f"{'latency':<14}" + "".join(f"{result[n]['latency_ms']:>12.1f}ms" for n in names))
-    lines.append(f"{'FPS':<14}" + "".join(f"{1000.0 / result[n]['latency_ms']:>14.1f}" for n in names))
+    sparse = result.get("arch") == "sparsedrive"
+    heads = {"VAD": "SparseDrive", "CausalVAD": "+SCIS"} if sparse else {}
+    lines.append(f"{'stage':<16}" + "".join(f"{heads.get(n, n):>14}" for n in names))
+    for stage in result[names[0]]["parameters"]:
+        lines.append(f"{stage:<16}" + "".join(f"{result[n]['parameters'][stage] / 1e6:>13.3f}M" for n in names))
+    lines.append(f"{'latency':<16}" + "".join(f"{result[n]['latency_ms']:>12.1f}ms" for n in names))
+    lines.append(f"{'FPS':<16}" + "".join(f"{1000.0 / result[n]['latency_ms']:>14.1f}" for n in names))
     if all("peak_memory_mib" in result[n] for n in names):
-        lines.append(f"{'peak memory':<14}" + "".join(f"{result[n]['peak_memory_mib']:>11.0f}MiB" for n in names))
+        lines.append(f"{'peak memory':<16}" + "".join(f"{result[n]['peak_memory_mib']:>11.0f}MiB" for n in names))
     if "overhead" in result:
         o = result["overhead"]
         lines.append(f"SCIS overhead: {o['parameters'] / 1e6:+.3f} M parameters, {o['latency_ms']:+.1f} ms ({o['latency_pct']:+.1f} %)")

@@ -47,6 +47,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 
 EGO_STATUS_MODES = ("none", "can_bus", "can_bus_planner")
+ARCHS = ("vad", "sparsedrive")
 BEV_ENCODERS = ("raster", "camera")
 BACKBONES = ("resnet50", "small_cnn")
 
@@ -135,10 +136,37 @@ class LossConfig:
 
 
 @dataclass
+class SparseConfig:
+    """The SparseDrive family (``ModelConfig.arch="sparsedrive"``, causalvad/model/sparse/).
+
+    The instance counts and widths it shares with VAD are ModelConfig's own fields:
+    ``num_object_queries`` detection instances, ``num_map_queries`` map instances of ``map_points``
+    points, ``det_layers`` / ``map_layers`` refinement layers, ``embed_dim``, ``num_modes``.
+    ``plan_stages`` 1 is SparseDrive (the parallel motion planner); N > 1 is SparseDrive-I, whose
+    plan is refined over N stages, each attending to the agents updated with their predicted
+    motion (causalvad/model/sparse/iterative.py gives the definition).
+    """
+
+    learned_keypoints: int = 6            # per detection anchor, beside its 7 fixed box keypoints (SparseDrive: 6)
+    temporal_det: int = 8                 # detection instances the bank carries to the next frame (SparseDrive: 600 of 900)
+    temporal_map: int = 4                 # map instances carried (SparseDrive: 33 of 100)
+    confidence_decay: float = 0.6         # a carried instance keeps max(decay * old confidence, new) (SparseDrive: 0.6)
+    queue_length: int = 2                 # previous frames in each agent's / the ego's instance memory queue (SparseDrive: 4)
+    motion_layers: int = 1                # joint agent / ego interaction layers (SparseDrive: 3)
+    map_topk: int = 6                     # map instances the agents and the ego read (SparseDrive: 10)
+    plan_modes: int = 6                   # trajectory modes per driving command (SparseDrive: 6, 3 commands x 6 = 18)
+    plan_stages: int = 1                  # 1 = SparseDrive (parallel); N > 1 = SparseDrive-I (N planning stages)
+    collision_threshold: float = 0.5      # agents whose detection score reaches this count in the rescoring (> 1: rescoring off)
+    ego_status_weight: float = 1.0        # L1 on the ego status predicted from the ego feature (sparse_loss)
+    plan_cls_weight: float = 0.5          # focal loss on the planning mode scores (SparseDrive: 0.5)
+
+
+@dataclass
 class ModelConfig:
     """One VAD planner. D = ``embed_dim``; BEV grid ``bev_h`` rows (along y) x ``bev_w`` columns."""
 
-    # what the planner sees
+    arch: str = "vad"                     # "vad" | "sparsedrive" (the ``sparse`` section; causalvad/model/sparse/)
+    # what the planner sees (for sparsedrive: the sensor its instances read, no dense BEV is built)
     bev_encoder: str = "raster"           # "raster" | "camera"
     ego_status: str = "can_bus"           # "none" | "can_bus" | "can_bus_planner" (see module doc)
     # widths
@@ -195,8 +223,22 @@ class ModelConfig:
     ego_status_dim: int = 5
     can_bus_dim: int = 18
     loss: LossConfig = field(default_factory=LossConfig)
+    sparse: SparseConfig = field(default_factory=SparseConfig)
 
     def validate(self) -> "ModelConfig":
+        if self.arch not in ARCHS:
+            raise ValueError(f"ModelConfig.arch is {self.arch!r}; expected one of {ARCHS}")
+        if self.arch == "sparsedrive":
+            sp = self.sparse
+            for name in ("queue_length", "motion_layers", "map_topk", "plan_modes", "plan_stages"):
+                if getattr(sp, name) < 1:
+                    raise ValueError(f"ModelConfig.sparse.{name} is {getattr(sp, name)}; expected a positive integer")
+            if not 0 <= sp.temporal_det < self.num_object_queries:
+                raise ValueError(f"ModelConfig.sparse.temporal_det is {sp.temporal_det}; expected 0 .. num_object_queries-1 ({self.num_object_queries - 1})")
+            if not 0 <= sp.temporal_map < self.num_map_queries:
+                raise ValueError(f"ModelConfig.sparse.temporal_map is {sp.temporal_map}; expected 0 .. num_map_queries-1 ({self.num_map_queries - 1})")
+            if not 0.0 <= sp.confidence_decay <= 1.0:
+                raise ValueError(f"ModelConfig.sparse.confidence_decay is {sp.confidence_decay}; expected a number in [0, 1]")
         if self.bev_encoder not in BEV_ENCODERS:
             raise ValueError(f"ModelConfig.bev_encoder is {self.bev_encoder!r}; expected one of {BEV_ENCODERS}")
         if self.ego_status not in EGO_STATUS_MODES:
@@ -260,7 +302,28 @@ def _tiny() -> ModelConfig:
     )
 
 
-PRESETS = {"smoke": _smoke, "nano": _nano, "tiny": _tiny}
+def _sparse(base: ModelConfig, **sparse) -> ModelConfig:
+    """SparseDrive on ``base``'s sensors and sizes. Ego status as SparseDrive handles it: predicted
+    from the ego feature, nothing read from the CAN bus (``ego_status="none"``; the switch works as for VAD)."""
+    return replace(base, arch="sparsedrive", ego_status="none", sparse=SparseConfig(**sparse))
+
+
+def _sparse_smoke() -> ModelConfig:
+    return _sparse(_smoke(), temporal_det=8, temporal_map=4, map_topk=4)
+
+
+def _sparse_nano() -> ModelConfig:
+    return _sparse(_nano(), temporal_det=32, temporal_map=10, map_topk=10)
+
+
+def _sparse_tiny() -> ModelConfig:
+    # SparseDrive-S's counts scaled to VAD-tiny's instances: 2/3 of the detections carried (600 of 900),
+    # a third of the map (33 of 100), 3 joint layers, a memory queue of 4 frames, 10 map instances read.
+    return _sparse(_tiny(), temporal_det=200, temporal_map=33, queue_length=4, motion_layers=3, map_topk=10)
+
+
+PRESETS = {"smoke": _smoke, "nano": _nano, "tiny": _tiny,
+           "sparse-smoke": _sparse_smoke, "sparse-nano": _sparse_nano, "sparse-tiny": _sparse_tiny}
 
 
 def model_preset(name: str) -> ModelConfig:
