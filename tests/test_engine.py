@@ -95,17 +95,22 @@ def test_corrupt_and_mismatched_checkpoints_are_named(store_dir, tmp_path):
 
 
 def test_non_finite_loss_stops_with_the_term_and_step(store_dir, tmp_path, monkeypatch):
-    import causalvad.model.vad as vad
+    import causalvad.engine.train as train_module
 
-    real = vad.vad_loss
+    real = train_module.loss_function
 
-    def poisoned(outputs, targets, cfg):
-        terms = real(outputs, targets, cfg)
-        name = next(k for k in terms if k != "total")
-        terms[name] = terms[name] * float("nan")
-        return terms
+    def poisoned_loss_function(cfg):
+        loss = real(cfg)
 
-    monkeypatch.setattr(vad, "vad_loss", poisoned)
+        def poisoned(outputs, targets):
+            terms = loss(outputs, targets)
+            name = next(k for k in terms if k != "total")
+            terms[name] = terms[name] * float("nan")
+            return terms
+
+        return poisoned
+
+    monkeypatch.setattr(train_module, "loss_function", poisoned_loss_function)
     with pytest.raises(NonFiniteLossError, match="at step 0"):
         train(_cfg(2), store_dir, tmp_path / "run", progress=False)
 
@@ -263,3 +268,14 @@ def test_distributed_timeout_is_bounded_and_named(monkeypatch):
         monkeypatch.setenv("CAUSALVAD_DIST_TIMEOUT_S", bad)
         with pytest.raises(ValueError, match=f"CAUSALVAD_DIST_TIMEOUT_S='{bad}': expected a positive number of seconds"):
             dist_timeout()
+
+
+def test_sparsedrive_trains_with_its_own_loss_terms(store_dir, tmp_path):
+    cfg = run_preset("sparse-smoke", ["train.max_steps=2", "train.batch_size=2", "train.log_every_steps=1", "train.threads=1"])
+    train(cfg, store_dir, tmp_path / "run", progress=False)
+    records = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    steps = [r for r in records if "loss/total" in r]
+    vals = [r for r in records if "val/total" in r]
+    for record, prefix in ((steps[-1], "loss/"), (vals[-1], "val/")):
+        for term in ("plan_mode_reg", "plan_mode_cls", "ego_status"):
+            assert math.isfinite(record[prefix + term]) and record[prefix + term] > 0.0

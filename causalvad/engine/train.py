@@ -28,7 +28,7 @@ from causalvad.config import RunConfig, save_yaml, to_dict
 from causalvad.data.batch import collate
 from causalvad.data.dataset import sequential_batches
 from causalvad.data.store import open_store, remove_stale_temps
-from causalvad.engine.build import build_model, parameter_groups
+from causalvad.engine.build import build_model, loss_function, parameter_groups
 from causalvad.engine.checkpoint import load_model_state, save_checkpoint
 from causalvad.engine.config import check_train_config
 from causalvad.engine.ego_dropout import drop_ego_status, ego_dropout_mask
@@ -142,8 +142,7 @@ def _param_checksum(model: torch.nn.Module) -> float:
 def evaluate_loss(model, store, cfg: RunConfig, device) -> dict:
     """Mean val loss terms and the mean L2 (m) of the commanded plan over valid future steps.
     A temporal model gets its previous BEV from the training queue over ``store`` (temporal_queue.py)."""
-    from causalvad.model.vad import vad_loss
-
+    loss_fn = loss_function(cfg)
     model.eval()
     sums: dict[str, float] = {}
     l2_sum, l2_count, batches, seen = 0.0, 0, 0, 0
@@ -154,7 +153,7 @@ def evaluate_loss(model, store, cfg: RunConfig, device) -> dict:
             inputs, prev_bev = queue.prepare(model, range(seen, seen + len(batch)), batch.inputs, device)
             seen += len(batch)
             outputs = model(inputs, prev_bev=prev_bev)
-            for name, value in vad_loss(outputs, batch.targets, cfg.model.loss).items():
+            for name, value in loss_fn(outputs, batch.targets).items():
                 sums[name] = sums.get(name, 0.0) + float(value)
             mask = batch.targets.ego_future_mask
             dist_m = (outputs.plan - batch.targets.ego_future).norm(dim=-1)
@@ -176,9 +175,8 @@ def train(cfg: RunConfig, data_dir, out_dir, resume: bool = False, dictionary_pa
     """Train ``cfg`` on ``data_dir``'s train split into ``out_dir``; returns a summary dict."""
     from tqdm import tqdm
 
-    from causalvad.model.vad import vad_loss
-
     check_train_config(cfg.train)
+    loss_fn = loss_function(cfg)
     info = init_distributed(cfg.train.device)
     out_dir = Path(out_dir)
     if cfg.train.threads > 0:
@@ -275,7 +273,7 @@ def train(cfg: RunConfig, data_dir, out_dir, resume: bool = False, dictionary_pa
                 with autocast(info.device, cfg.train.amp):  # train.amp=bf16: bfloat16 autocast (engine/precision.py)
                     outputs = ddp_model(inputs, prev_bev=prev_bev)
                     _check_finite_outputs(outputs, step)
-                    terms = vad_loss(outputs, batch.targets, cfg.model.loss)
+                    terms = loss_fn(outputs, batch.targets)
                 _check_finite(terms, step)
                 optimizer.zero_grad(set_to_none=True)
                 terms["total"].backward()
