@@ -203,7 +203,9 @@ def train(cfg: RunConfig, data_dir, out_dir, resume: bool = False, dictionary_pa
 
     torch.manual_seed(cfg.train.seed)
     model = build_model(cfg, dictionary, load_backbone_weights=not resume).to(info.device)  # resume: last.pt holds them
-    optimizer = torch.optim.AdamW(parameter_groups(model, cfg.train.lr, cfg.train.backbone_lr_mult, cfg.train.weight_decay), lr=cfg.train.lr)
+    # fused: one kernel over all parameters instead of ~10 small ops per tensor (282 tensors on nano:
+    # 15 -> 5 ms per step on this CPU); the same AdamW update
+    optimizer = torch.optim.AdamW(parameter_groups(model, cfg.train.lr, cfg.train.backbone_lr_mult, cfg.train.weight_decay), lr=cfg.train.lr, fused=True)
     queue = TemporalQueue(train_store, cfg.train.queue_length, model)  # VAD's history frames (inert for a non-temporal model)
 
     step = 0
@@ -277,7 +279,7 @@ def train(cfg: RunConfig, data_dir, out_dir, resume: bool = False, dictionary_pa
                 _check_finite(terms, step)
                 optimizer.zero_grad(set_to_none=True)
                 terms["total"].backward()
-                grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.train.grad_clip)
+                grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.train.grad_clip, foreach=True)
                 if not torch.isfinite(grad_norm):
                     raise NonFiniteLossError(f"the gradient norm is {float(grad_norm)} at step {step}; training stopped before "
                                              "the weights changed (lower train.lr, or check the batch for bad values)")
