@@ -29,6 +29,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from causalvad.model.deformable import FFN
@@ -66,8 +67,42 @@ class AttentionLayer(nn.Module):
         q = query if query_pos is None else query + query_pos
         k = key if key_pos is None else key + key_pos
         out, weights = self.attn(q, k, value, need_weights=need_weights, average_attn_weights=True, key_padding_mask=key_padding_mask)
-        query = self.norm1(query + self.drop(out))
-        return self.norm2(self.ffn(query)), weights
+        return self.finish(query, out), weights
+
+    def finish(self, query: torch.Tensor, attended: torch.Tensor) -> torch.Tensor:
+        """The residual, norms and FFN after the attention output ``attended`` (B,N,D)."""
+        query = self.norm1(query + self.drop(attended))
+        return self.norm2(self.ffn(query))
+
+
+def per_agent_key_attention(attn: nn.MultiheadAttention, pos_mlp: nn.Sequential, query: torch.Tensor, keys: torch.Tensor,
+                            key_xy: torch.Tensor, ignore: torch.Tensor) -> torch.Tensor:
+    """``attn`` for queries whose keys carry a per-agent position: query (B,Q,K,D) (the K modes of Q
+    agents, at the agent's own origin), keys (B,S,D) shared by every agent, key_xy (B,Q,S,2) each
+    key's position relative to the agent, ignore (B,Q,S) bool -> (B,Q,K,D) after ``out_proj``.
+
+    The same as running ``attn`` per agent with keys ``keys + pos_mlp(key_xy)``, values ``keys`` and
+    queries ``query + pos_mlp(0)`` (the form ``nn.MultiheadAttention`` takes, with the keys copied
+    Q times), but the value projection runs once per frame instead of once per agent, and the key
+    position's last linear layer is folded into the key projection (W_k (W_2 h + b_2) = (W_k W_2) h
+    + W_k b_2): two (B*Q*S, D) matmuls fewer. The attention weights get ``attn``'s dropout.
+    """
+    b, q, k, d = query.shape
+    heads = attn.num_heads
+    dh = d // heads
+    w_q, w_k, w_v = attn.in_proj_weight.chunk(3)
+    b_q, b_k, b_v = attn.in_proj_bias.chunk(3)
+    first, last = pos_mlp[0], pos_mlp[2]
+    query_pos = pos_mlp(query.new_zeros(1, 2))  # (1,D): every agent sits at its own origin
+    qh = F.linear(query + query_pos, w_q, b_q).view(b, q, k, heads, dh)
+    hidden = F.relu(first(key_xy))  # (B,Q,S,D)
+    kh = F.linear(keys, w_k)[:, None] + F.linear(hidden, w_k @ last.weight, w_k @ last.bias + b_k)
+    vh = F.linear(keys, w_v, b_v).view(b, -1, heads, dh)  # (B,S,heads,dh)
+    scores = torch.einsum("bqkhc,bqshc->bqhks", qh, kh.view(b, q, -1, heads, dh)) * dh ** -0.5
+    weights = scores.masked_fill(ignore[:, :, None, None, :], float("-inf")).softmax(-1)
+    weights = F.dropout(weights, attn.dropout, attn.training)
+    out = torch.einsum("bqhks,bshc->bqkhc", weights, vh).reshape(b, q, k, d)
+    return attn.out_proj(out)
 
 
 @dataclass
@@ -109,15 +144,11 @@ class MotionDecoder(nn.Module):
         element_xy = map_points.gather(2, nearest[..., None, None].expand(-1, -1, 1, 2)).squeeze(2)  # (B,M,2)
         rel = element_xy[:, None] - agent_xy[:, :, None]  # (B,Q,M,2) normalised, relative to the agent
         ignore = (rel.norm(dim=-1) > self.map_distance) | (map_scores <= self.map_threshold)[:, None]  # (B,Q,M)
-        null_rel = rel.new_ones(b, q, 1, 2)
-        key_pos = self.map_pos(torch.cat([rel, null_rel], 2))  # (B,Q,M+1,D)
+        key_xy = torch.cat([rel, rel.new_ones(b, q, 1, 2)], 2)  # (B,Q,M+1,2) the null key at (1, 1)
         keys = torch.cat([map_elements, map_elements.new_zeros(b, 1, d)], 1)  # (B,M+1,D)
         ignore = torch.cat([ignore, ignore.new_zeros(b, q, 1)], 2)
-        keys = keys[:, None].expand(-1, q, -1, -1).reshape(b * q, m + 1, d)
-        query_pos = self.map_pos(motion.new_zeros(1, 1, 2)).expand(b * q, self.k, d)  # the agent at its own origin
-        out, _ = self.agent_map(motion.reshape(b * q, self.k, d), keys, keys, query_pos, key_pos.reshape(b * q, m + 1, d),
-                                key_padding_mask=ignore.reshape(b * q, m + 1))
-        return out.reshape(b, q * self.k, d)
+        out = per_agent_key_attention(self.agent_map.attn, self.map_pos, motion.view(b, q, self.k, d), keys, key_xy, ignore)
+        return self.agent_map.finish(motion, out.view(b, q * self.k, d))
 
     def forward(self, objects: torch.Tensor, map_elements: torch.Tensor, agent_xy: torch.Tensor, map_points: torch.Tensor,
                 map_scores: torch.Tensor | None = None) -> MotionOutputs:
