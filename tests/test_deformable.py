@@ -2,7 +2,7 @@
 
 import torch
 
-from causalvad.model.deformable import DeformableAttention, project_channels, sample_then_project, sample_values
+from causalvad.model.deformable import DeformableAttention, in_map_mass, project_channels, project_then_sample, sample_then_project, sample_values
 
 
 def _reference_projection(linear, feature_map):
@@ -58,3 +58,26 @@ def test_both_paths_of_the_module_give_the_same_output_and_gradients():
         g1, = torch.autograd.grad(out.sum(), value)
         g2, = torch.autograd.grad(plain.sum(), value)
         assert torch.allclose(g1, g2, atol=1e-12)
+
+
+def test_in_map_mass_by_hand():
+    # 4 x 2 map; align_corners=False: normalised 0 is the map's outer edge, cell centres at (i + 0.5) / size
+    inside = torch.tensor([0.125 + 0.25, 0.25])   # a cell centre
+    corner = torch.tensor([0.0, 0.0])             # the map's corner: one of four neighbours inside
+    edge = torch.tensor([0.5, 0.0])               # bottom edge, between two columns: two of four inside
+    outside = torch.tensor([1.5, 0.5])
+    loc = torch.stack([inside, corner, edge, outside]).view(1, 4, 1, 1, 2)
+    wts = torch.ones(1, 4, 1, 1)
+    mass = in_map_mass(loc, wts, h=2, w=4)
+    assert torch.allclose(mass.view(4), torch.tensor([1.0, 0.25, 0.5, 0.0]))
+
+
+def test_project_then_sample_matches_the_plain_form():
+    torch.manual_seed(3)
+    heads, dim = 2, 8
+    linear = torch.nn.Linear(dim, dim).double()
+    x = torch.randn(2, dim, 5, 4, dtype=torch.float64)
+    loc = torch.rand(2, 6, heads, 3, 2, dtype=torch.float64) * 1.6 - 0.3
+    wts = torch.rand(2, 6, heads, 3, dtype=torch.float64).softmax(-1)
+    expected = sample_values(_reference_projection(linear, x).reshape(2, heads, dim // heads, 5, 4), loc, wts)
+    assert torch.allclose(project_then_sample(linear, x, loc, wts), expected, atol=1e-12)

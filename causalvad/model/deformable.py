@@ -31,28 +31,56 @@ def sample_values(value: torch.Tensor, locations: torch.Tensor, weights: torch.T
     return out.view(b, heads * dh, nq).transpose(1, 2)
 
 
-def project_channels(linear: nn.Linear, feature_map: torch.Tensor) -> torch.Tensor:
+def project_channels(linear: nn.Linear, feature_map: torch.Tensor, bias: bool = True) -> torch.Tensor:
     """``linear`` applied to every cell of ``feature_map`` (B,C,H,W) -> (B,C_out,H*W), channels first.
 
     Equal to ``linear(feature_map.flatten(2).transpose(1, 2)).transpose(1, 2)``, but as one batched
-    matmul W (C_out,C) @ X (B,C,HW) with the bias fused it needs no transposed copy in or out: the
-    result views as (B,heads,Dh,H,W) for ``sample_values`` directly.
+    matmul W (C_out,C) @ X (B,C,HW) it needs no transposed copy in or out: the result views as
+    (B,heads,Dh,H,W) for ``sample_values`` directly. ``bias`` False leaves the bias out (the caller
+    adds it after sampling, ``in_map_mass``).
     """
     x = feature_map.flatten(2)
     weight = linear.weight.expand(x.shape[0], -1, -1)
-    if linear.bias is None:
+    if linear.bias is None or not bias:
         return torch.bmm(weight, x)
     return torch.baddbmm(linear.bias[None, :, None].expand(x.shape[0], -1, x.shape[2]), weight, x)
 
 
-def sample_then_project(linear: nn.Linear, feature_map: torch.Tensor, locations: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
-    """``sample_values(project_channels(linear, feature_map), locations, weights)`` computed in the other order.
+def in_map_mass(locations: torch.Tensor, weights: torch.Tensor, h: int, w: int) -> torch.Tensor:
+    """locations (B,Nq,heads,S,2) in [0,1], weights (B,Nq,heads,S) -> (B,Nq,heads): the weighted
+    sum of each sample's bilinear weight on cells inside the H x W map (1 for a sample well inside,
+    0 wholly outside). A constant c added to every cell reads back as c times this mass (zero
+    padding reads 0 outside), so a projection's bias can be added after sampling instead of to
+    every cell of the map."""
+    b, nq, heads, s, _ = locations.shape
+    ones = locations.new_ones(1, 1, h, w).expand(b * heads, 1, h, w)
+    return sample_values(ones.view(b, heads, 1, h, w), locations, weights)
 
-    feature_map (B,C,H,W); locations (B,Nq,heads,S,2) in [0,1]; weights (B,Nq,heads,S) -> (B,Nq,C_out).
+
+def _add_bias(sampled: torch.Tensor, bias: torch.Tensor | None, mass: torch.Tensor) -> torch.Tensor:
+    """sampled (B,Nq,heads*Dh) + bias (heads*Dh,) x mass (B,Nq,heads) per head."""
+    if bias is None:
+        return sampled
+    b, nq, heads = mass.shape
+    return (sampled.view(b, nq, heads, -1) + bias.view(heads, -1) * mass[..., None]).view(b, nq, -1)
+
+
+def project_then_sample(linear: nn.Linear, feature_map: torch.Tensor, locations: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """``sample_values`` of ``linear`` applied to every cell: feature_map (B,C,H,W); locations
+    (B,Nq,heads,S,2) in [0,1]; weights (B,Nq,heads,S) -> (B,Nq,C_out). The bias joins after
+    sampling (``in_map_mass``): one pass over the projected map fewer, forward and backward."""
+    b, c, h, w = feature_map.shape
+    heads = locations.shape[2]
+    v = project_channels(linear, feature_map, bias=False).view(b, heads, -1, h, w)
+    return _add_bias(sample_values(v, locations, weights), linear.bias, in_map_mass(locations, weights, h, w))
+
+
+def sample_then_project(linear: nn.Linear, feature_map: torch.Tensor, locations: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """``project_then_sample`` computed in the other order (same shapes).
+
     Bilinear sampling and the weighted sum are linear, so each head's projection W_h (C_out/heads, C)
-    can act after them on the C-channel mixture: W_h sum_s w_s x(l_s) + b_h sum_s w_s m(l_s), where
-    m is the in-map mass of each sample (zero padding reads 0 where the projected map would read b).
-    It samples C channels per head instead of C/heads, but never projects the whole map: cheaper when
+    can act after them on the C-channel mixture: W_h sum_s w_s x(l_s) + b_h mass. It samples C
+    channels per head instead of C/heads, but never projects the whole map: cheaper when
     heads*Nq*S < H*W (detection: 800 samples against 2,500 cells on nano).
     """
     b, nq, heads, s, _ = locations.shape
@@ -61,12 +89,8 @@ def sample_then_project(linear: nn.Linear, feature_map: torch.Tensor, locations:
     wts = weights.permute(0, 2, 1, 3).reshape(b, 1, heads * nq, s)
     sampled = F.grid_sample(feature_map, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
     mixed = (sampled * wts).sum(-1).view(b, c, heads, nq)  # (B,C,heads,Nq)
-    out = torch.einsum("hjc,bchn->bnhj", linear.weight.view(heads, -1, c), mixed)  # (B,Nq,heads,Dh)
-    if linear.bias is not None:
-        ones = feature_map.new_ones(1, 1, h, w).expand(b, 1, h, w)
-        mass = (F.grid_sample(ones, grid, mode="bilinear", padding_mode="zeros", align_corners=False) * wts).sum(-1)
-        out = out + linear.bias.view(heads, -1) * mass.view(b, heads, nq).transpose(1, 2)[..., None]
-    return out.reshape(b, nq, -1)
+    out = torch.einsum("hjc,bchn->bnhj", linear.weight.view(heads, -1, c), mixed).reshape(b, nq, -1)  # (B,Nq,C_out)
+    return _add_bias(out, linear.bias, in_map_mass(locations, weights, h, w))
 
 
 def init_offset_bias(bias: torch.Tensor, heads: int, anchors: int, points: int) -> None:
@@ -115,8 +139,7 @@ class DeformableAttention(nn.Module):
         wts = self.weights(q).view(b, nq, self.heads, -1).softmax(-1)
         if self.heads * nq * loc.shape[3] < h * w:  # fewer samples than cells: project the samples
             return self.output_proj(sample_then_project(self.value_proj, value, loc, wts))
-        v = project_channels(self.value_proj, value).view(b, self.heads, self.dim // self.heads, h, w)
-        return self.output_proj(sample_values(v, loc, wts))
+        return self.output_proj(project_then_sample(self.value_proj, value, loc, wts))
 
 
 class FFN(nn.Module):
