@@ -4,6 +4,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 import torch
 from sample_factory import make_sample, write_store
@@ -222,8 +223,9 @@ def test_predict_does_not_depend_on_the_batch_size_and_plan_is_the_forward(store
 
 
 def test_temporal_predict_carries_the_bev_within_a_scene_and_resets_it_at_a_scene_start(tmp_path, trained_model):
-    """A temporal model (the camera encoder's contract) runs one frame at a time; frame k of a scene
-    gets frame k-1's BEV, a scene's first frame gets None. Two scenes of 3 and 2 frames."""
+    """A temporal model (the camera encoder's contract) runs scenes side by side in lanes; frame k of a
+    scene gets frame k-1's BEV in its lane's row, a scene's first frame is marked scene_start. Two
+    scenes of 3 and 2 frames over 4 lanes: steps (0, 3), (1, 4), (2)."""
     from causalvad.data.store import open_store
 
     root = tmp_path / "store"
@@ -241,18 +243,60 @@ def test_temporal_predict_carries_the_bev_within_a_scene_and_resets_it_at_a_scen
         def forward(self, inputs, prev_bev=None):
             outputs = self.inner(inputs)
             outputs.bev = outputs.bev + 100.0 * (len(self.calls) + 1)  # a BEV unique to this call
-            self.calls.append((len(inputs.command), prev_bev, outputs.bev.clone()))
+            self.calls.append((inputs.scene_start.tolist(), prev_bev, outputs.bev.clone()))
             return outputs
 
     recorder = Recording(trained_model)
-    preds = predict(recorder, open_store(root, "val"), batch_size=4, progress=False)
-    assert len(preds["plan"]) == 5
-    assert [size for size, _, _ in recorder.calls] == [1, 1, 1, 1, 1]
-    received = [prev for _, prev, _ in recorder.calls]
-    produced = [bev for _, _, bev in recorder.calls]
-    assert received[0] is None and received[3] is None  # scene starts: A's frame 0, B's frame 0
-    for k in (1, 2, 4):
-        assert received[k] is not None and torch.equal(received[k], produced[k - 1]), k
+    store = open_store(root, "val")
+    preds = predict(recorder, store, batch_size=4, progress=False)
+    assert list(preds["token"]) == [s.token for s in store]  # back in store order
+    assert [starts for starts, _, _ in recorder.calls] == [[True, True], [False, False], [False]]
+    (_, first_prev, first_bev), (_, second_prev, second_bev), (_, third_prev, _) = recorder.calls
+    assert first_prev is None
+    assert torch.equal(second_prev, first_bev)  # frames 1 and 4 read frames 0 and 3
+    assert torch.equal(third_prev, second_bev[:1])  # frame 2 reads frame 1 (lane 0)
+
+
+def test_scene_lanes_by_hand():
+    from causalvad.engine.inference import scene_lanes
+
+    # scenes of 4, 2, 3 frames over 2 lanes: lane 0 takes A (4), lane 1 takes B (2) then C (3)
+    starts = np.array([1, 0, 0, 0, 1, 0, 1, 0, 0], bool)
+    steps = scene_lanes(starts, 2)
+    assert [lanes.tolist() for lanes, _ in steps] == [[0, 1]] * 4 + [[1]]
+    assert [frames.tolist() for _, frames in steps] == [[0, 4], [1, 5], [2, 6], [3, 7], [8]]
+    # frame 0 always begins a scene; one lane is store order
+    assert [f.tolist() for _, f in scene_lanes(np.zeros(3, bool), 1)] == [[0], [1], [2]]
+    assert scene_lanes(np.zeros(0, bool), 4) == []
+
+
+def test_temporal_predict_in_lanes_equals_one_frame_at_a_time(tmp_path):
+    from causalvad.data.store import open_store
+    from causalvad.engine.build import build_model
+
+    root = tmp_path / "store"
+    writer = StoreWriter(root, "val", {"test": True}, num_shards=2)
+    writer.write_shard(0, [make_sample(i, scene="A" if i < 3 else "B") for i in range(5)])
+    writer.write_shard(1, [make_sample(i, scene="C") for i in range(5, 9)])
+    writer.finish()
+    torch.manual_seed(0)
+    model = build_model(run_preset("smoke", ["model.raster_temporal=true"])).eval()
+    assert model.temporal
+    torch.nn.init.normal_(model.bev_encoder.fuse.weight, std=0.3)  # zero at init: make the previous BEV count
+    store = open_store(root, "val")
+    one = predict(model, store, batch_size=1, progress=False)
+    lanes = predict(model, store, batch_size=3, progress=False)
+    assert list(one["token"]) == list(lanes["token"]) == [s.token for s in store]
+    for name in ("plan", "det_boxes", "ego_query"):
+        assert float(abs(one[name] - lanes[name]).max()) <= 1e-5, name
+    # the control: every frame alone (no previous BEV) predicts differently past each scene's first frame
+    alone = predict(model, store, batch_size=1, limit=1, progress=False)
+    assert float(abs(alone["ego_query"][0] - one["ego_query"][0]).max()) <= 1e-6
+    from causalvad.data.batch import collate
+
+    with torch.no_grad():
+        fresh = model(collate([store[1]], scene_start=[True]).inputs).ego_query.numpy()
+    assert float(abs(fresh[0] - one["ego_query"][1]).max()) > 1e-3
 
 
 def test_distributed_timeout_is_bounded_and_named(monkeypatch):

@@ -52,11 +52,52 @@ def _uses_previous_bev(model) -> bool:
     return bool(getattr(model, "temporal", False))
 
 
+def scene_lanes(scene_starts: np.ndarray, lanes: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Spread the frames 0..N-1 (a scene begins where ``scene_starts`` (N,) is True, and at frame 0)
+    over ``lanes`` parallel lanes, each running whole scenes one after another, in store order,
+    each scene to the lane with the fewest frames so far. Returns one (lanes (k,), frames (k,))
+    pair per step: the lanes with a frame at that step and which frame each runs. A temporal
+    model then runs up to ``lanes`` scenes as one batch, every frame after its predecessor."""
+    n = len(scene_starts)
+    begins = np.flatnonzero(scene_starts)
+    if n and (len(begins) == 0 or begins[0] != 0):
+        begins = np.concatenate([[0], begins])
+    ends = np.concatenate([begins[1:], [n]]).astype(int)
+    queues: list[list[int]] = [[] for _ in range(max(1, lanes))]
+    for begin, end in zip(begins, ends):
+        min(queues, key=len).extend(range(int(begin), int(end)))
+    steps = []
+    for t in range(max((len(q) for q in queues), default=0)):
+        active = [i for i, q in enumerate(queues) if t < len(q)]
+        steps.append((np.array(active, dtype=np.int64), np.array([queues[i][t] for i in active], dtype=np.int64)))
+    return steps
+
+
+def _batches_in_order(store, batch_size: int, n: int):
+    """(batch, frame indices, lanes) in store order: ``sequential_batches``, for a model without a previous frame."""
+    for begin, batch in zip(range(0, n, batch_size), sequential_batches(store, batch_size, limit=n)):
+        yield batch, np.arange(begin, begin + len(batch)), None
+
+
+def _batches_by_lane(store, lanes: int, n: int):
+    """(batch, frame indices, lanes) with each lane's frames in scene order (``scene_lanes``); the
+    first frame of each scene is marked ``scene_start``, so it never reads its lane's previous BEV."""
+    from causalvad.data.batch import collate
+
+    starts = store.scene_starts()[:n].copy()
+    if n:
+        starts[0] = True
+    for lane_ids, frames in scene_lanes(starts, lanes):
+        yield collate([store[int(i)] for i in frames], scene_start=starts[frames].tolist()), frames, lane_ids
+
+
 @torch.no_grad()
 def predict(model, store, batch_size: int = 8, limit: int = 0, progress: bool = True, input_transform=None) -> dict:
-    """Run ``model`` over ``store`` in order. A temporal model runs one frame at a time and
-    receives the previous frame's BEV within a scene. ``input_transform(inputs) -> inputs``
-    perturbs what the model reads (the robustness suites)."""
+    """Run ``model`` over ``store``; arrays in store order. A temporal model receives the previous
+    frame's BEV within a scene: it runs ``batch_size`` scenes side by side (``scene_lanes``), each
+    frame after its predecessor, and a scene's first frame starts afresh (as at batch size 1, up to
+    float rounding). ``input_transform(inputs) -> inputs`` perturbs what the model reads (the
+    robustness suites)."""
     from tqdm import tqdm
 
     from causalvad.model.vad import decode
@@ -65,15 +106,22 @@ def predict(model, store, batch_size: int = 8, limit: int = 0, progress: bool = 
     device = next(model.parameters()).device
     n = min(len(store), limit) if limit > 0 else len(store)
     out: dict[str, list] = {}
-    prev_bev = None
+    order: list[np.ndarray] = []
+    lane_bev = None  # (lanes, ...) each lane's last BEV (a temporal model)
     bar = tqdm(total=n, desc=f"predict {store.split}", disable=not progress, dynamic_ncols=True)
-    for batch in sequential_batches(store, 1 if temporal else batch_size, limit=n):
+    batches = _batches_by_lane(store, batch_size, n) if temporal else _batches_in_order(store, batch_size, n)
+    for batch, frames, lanes in batches:
         inputs = batch.inputs.to(device)
         if input_transform is not None:
             inputs = input_transform(inputs)
-        use_prev = temporal and prev_bev is not None and not bool(inputs.scene_start[0])
-        outputs = model(inputs, prev_bev=prev_bev if use_prev else None)
-        prev_bev = outputs.bev if temporal else None
+        prev_bev = None
+        if temporal and lane_bev is not None and not bool(inputs.scene_start.all()):
+            prev_bev = lane_bev[torch.as_tensor(lanes, device=device)]
+        outputs = model(inputs, prev_bev=prev_bev)
+        if temporal:
+            if lane_bev is None:
+                lane_bev = outputs.bev.new_zeros(batch_size, *outputs.bev.shape[1:])
+            lane_bev[torch.as_tensor(lanes, device=device)] = outputs.bev
         pred = decode(outputs)
         fields = {
             "plan": outputs.plan, "plan_all": outputs.plan_all, "command": inputs.command,
@@ -86,9 +134,13 @@ def predict(model, store, batch_size: int = 8, limit: int = 0, progress: bool = 
         for name, value in fields.items():
             out.setdefault(name, []).append(value.detach().float().cpu().numpy() if value.is_floating_point() else value.cpu().numpy())
         out.setdefault("token", []).append(np.array(batch.tokens, dtype=np.str_))
+        order.append(frames)
         bar.update(len(batch))
     bar.close()
-    return {k: np.concatenate(v, axis=0) for k, v in out.items()}
+    if not order:
+        return {k: np.concatenate(v, axis=0) for k, v in out.items()}
+    back = np.argsort(np.concatenate(order), kind="stable")  # lanes interleave scenes: back to store order
+    return {k: np.concatenate(v, axis=0)[back] for k, v in out.items()}
 
 
 def save_predictions(path, predictions: dict) -> None:
