@@ -229,3 +229,16 @@ def test_tiny_forward_shapes():
     with torch.no_grad():
         out = model(make_inputs(cfg, 1))  # 32x64 images, resized to 640x384 with their intrinsics
     check_output_shapes(cfg, out, 1)
+
+
+def test_raster_encoder_head_is_its_1x1_conv():
+    """The head's 1x1 conv runs as a linear map over the cells; the result is the conv's."""
+    from causalvad.model.bev_raster import RasterBEVEncoder
+
+    torch.manual_seed(0)
+    encoder = RasterBEVEncoder(model_preset("nano")).eval()
+    raster, can_bus = torch.rand(2, 3, 100, 100), torch.randn(2, 18)
+    with torch.no_grad():
+        x = encoder.body(raster)
+        conv = encoder.head(x).flatten(2).transpose(1, 2) + encoder.pos()[None] + encoder.can_bus_mlp(can_bus)[:, None, :]
+        assert torch.allclose(encoder(raster, can_bus), encoder.norm(conv), atol=1e-6)

@@ -66,7 +66,11 @@ class RasterBEVEncoder(nn.Module):
         x = self.body(raster)
         if x.shape[-2:] != (h, w):
             x = F.adaptive_avg_pool2d(x, (h, w))
-        bev = self.head(x).flatten(2).transpose(1, 2)  # (B,HW,D)
+        # the head's 1x1 conv as a linear map over the cells: the (B,HW,D) layout comes out directly,
+        # and torch's CPU 1x1 conv took its slow path here (8.5 ms of a nano step, forward + backward)
+        hidden = self.head[0](x).flatten(2).transpose(1, 2)  # (B,HW,c)
+        proj = self.head[1]
+        bev = F.linear(hidden, proj.weight.flatten(1), proj.bias)  # (B,HW,D)
         bev = bev + self.pos()[None]
         if self.can_bus_mlp is not None:
             bev = bev + self.can_bus_mlp(can_bus)[:, None, :]
