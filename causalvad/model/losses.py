@@ -5,7 +5,8 @@
                                                  auxiliary losses), each layer matched on its own
   motion_reg, motion_cls                         on the agents matched at the last detection layer
   plan_imitation, plan_boundary, plan_collision, plan_lane_dir
-Normalisation is documented on ``LossConfig``.
+Normalisation is documented on ``LossConfig``. The detection, map and motion terms run batched
+over layers and samples on the padded GT (masks); only scipy's assignment runs per (layer, sample).
 
 Where VAD's code (hustvl/VAD: ``VAD_head.py`` ``loss_planning`` / ``get_best_fut_preds``,
 ``utils/plan_loss.py``, ``nuscenes_vad_dataset.py`` ``LiDARInstanceLines``) is followed, with
@@ -31,7 +32,9 @@ polygon's GT orders shift its 20 resampled points (VAD's v2 shifts the original 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -44,7 +47,16 @@ from causalvad.geometry import (
 )
 from causalvad.model.box_code import encode_boxes
 from causalvad.model.config import LossConfig
-from causalvad.model.matching import match_detection, match_map, padded_orders
+from causalvad.model.matching import (
+    BatchedMatches,
+    MapTargets,
+    batched_map_targets,
+    detection_cost,
+    hungarian_batched,
+    map_cost,
+    padded_orders,
+    stack_map_targets,
+)
 
 STATIC_PATH_M = 1.0  # VAD: a plan moving less than this from its first to its last step is static
 BOUNDARY = MAP_CLASSES.index("boundary")
@@ -61,27 +73,52 @@ def sigmoid_focal_sum(logits: torch.Tensor, targets: torch.Tensor, alpha: float 
 
 
 # ---------------------------------------------------------------- detection
+class Matched(NamedTuple):
+    """Flat matches of one detection layer, all samples: sample (n,), pred (n,) query index and
+    gt (n,) padded GT index (into Targets' (B,G) rows), int64 on the outputs' device."""
+
+    sample: torch.Tensor
+    pred: torch.Tensor
+    gt: torch.Tensor
+
+
+def _index_tensors(m: BatchedMatches, device) -> tuple[torch.Tensor, ...]:
+    """``m``'s flat indices (*leading dims, pred, gt) as int64 tensors on ``device``, in one transfer."""
+    return tuple(torch.from_numpy(np.stack([*m.index, m.pred, m.gt])).to(device).unbind(0))
+
+
+def detection_loss(logits, boxes, targets: Targets, cfg: LossConfig):
+    """Every decoder layer at once: logits (L,B,Q,C), boxes (L,B,Q,10) -> (cls, box, pairs, last),
+    cls and box unweighted and summed over the layers, each layer matched on its own and divided
+    by its number of matches; ``pairs`` the last layer's (pred_idx, gt_idx) per sample, gt_idx into
+    the sample's valid GT in order; ``last`` the same as a flat ``Matched``."""
+    l, b = logits.shape[:2]
+    gt_code = encode_boxes(targets.boxes, targets.velocities)  # (B,G,10); padding rows never match
+    cost = detection_cost(logits, boxes, targets.labels, gt_code, cfg.det_match_cls, cfg.det_match_box, cfg.focal_alpha, cfg.focal_gamma)
+    m = hungarian_batched(cost, targets.box_mask)
+    li, bi, rows, gi = _index_tensors(m, logits.device)
+    cls_target = torch.zeros_like(logits)
+    cls_target[li, bi, rows, targets.labels[bi, gi]] = 1.0
+    code_w = logits.new_tensor(cfg.det_code_weights)
+    box_sum = ((boxes[li, bi, rows] - gt_code[bi, gi]).abs() * code_w).sum()
+    norm = _per_layer_norm(len(m.pred), l)
+    cls = sigmoid_focal_sum(logits, cls_target, cfg.focal_alpha, cfg.focal_gamma) / norm
+    last_pairs = m.pairs[len(m.pairs) - b:]  # flat order is (layer, sample): the last layer comes last
+    first = len(m.pred) - sum(len(r) for r, _ in last_pairs)
+    dev = logits.device
+    pairs = [(torch.from_numpy(r).to(dev), torch.from_numpy(c).to(dev)) for r, c in last_pairs]
+    return cls, box_sum / norm, pairs, Matched(bi[first:], rows[first:], gi[first:])
+
+
+def _per_layer_norm(num_pairs: int, layers: int) -> int:
+    # scipy matches min(queries, GT) pairs in every sample, so every layer has the same count
+    return max(num_pairs // max(layers, 1), 1)
+
+
 def detection_layer_loss(logits, boxes, targets: Targets, cfg: LossConfig):
     """One decoder layer: logits (B,Q,C), boxes (B,Q,10) -> (cls, box, matches) unweighted;
-    matches is a list of (pred_idx, gt_idx) per sample."""
-    b, q, c = logits.shape
-    cls_target = torch.zeros_like(logits)
-    code_w = logits.new_tensor(cfg.det_code_weights)
-    box_sum = logits.new_zeros(())
-    matches, num_pos = [], 0
-    for i in range(b):
-        valid = targets.box_mask[i]
-        labels = targets.labels[i][valid]
-        gt_code = encode_boxes(targets.boxes[i][valid], targets.velocities[i][valid])
-        rows, cols = match_detection(logits[i], boxes[i], labels, gt_code, cfg.det_match_cls, cfg.det_match_box, cfg.focal_alpha, cfg.focal_gamma)
-        rows, cols = rows.to(logits.device), cols.to(logits.device)
-        matches.append((rows, cols))
-        num_pos += len(rows)
-        cls_target[i, rows, labels[cols]] = 1.0
-        box_sum = box_sum + ((boxes[i, rows] - gt_code[cols]).abs() * code_w).sum()
-    norm = max(num_pos, 1)
-    cls = sigmoid_focal_sum(logits, cls_target, cfg.focal_alpha, cfg.focal_gamma) / norm
-    return cls, box_sum / norm, matches
+    matches is a list of (pred_idx, gt_idx) per sample, gt_idx into the sample's valid GT."""
+    return detection_loss(logits[None], boxes[None], targets, cfg)[:3]
 
 
 # ---------------------------------------------------------------- map
@@ -104,23 +141,27 @@ def direction_loss_sum(pred_m: torch.Tensor, gt_m: torch.Tensor) -> torch.Tensor
     return (1.0 - F.cosine_similarity(dp, dg, dim=-1, eps=1e-8)).sum()
 
 
-def map_layer_loss(logits, points, gts, cfg: LossConfig):
-    """logits (B,M,3), points (B,M,P,2) normalised -> (cls, pts, dir) unweighted."""
+def map_loss(logits, points, gt: MapTargets, cfg: LossConfig):
+    """Every decoder layer at once: logits (L,B,M,3), points (L,B,M,P,2) normalised -> (cls, pts,
+    dir) unweighted, summed over the layers, each matched on its own and divided by its matches."""
+    cost, best = map_cost(logits, points, gt.labels, gt.orders, gt.valid, cfg.map_match_cls, cfg.map_match_pts, cfg.focal_alpha, cfg.focal_gamma)
+    m = hungarian_batched(cost, gt.mask)
+    li, bi, rows, gi = _index_tensors(m, logits.device)
     cls_target = torch.zeros_like(logits)
-    pts_sum = logits.new_zeros(())
-    dir_sum = logits.new_zeros(())
-    num_pos = 0
-    for i, (labels, orders, valid) in enumerate(gts):
-        rows, cols, best = match_map(logits[i], points[i], labels, orders, valid, cfg.map_match_cls, cfg.map_match_pts, cfg.focal_alpha, cfg.focal_gamma)
-        rows, cols, best = rows.to(logits.device), cols.to(logits.device), best.to(logits.device)
-        num_pos += len(rows)
-        cls_target[i, rows, labels[cols]] = 1.0
-        gt_pts = orders[cols, best]  # (n,P,2)
-        pred = points[i, rows]
-        pts_sum = pts_sum + (pred - gt_pts).abs().sum()
-        dir_sum = dir_sum + direction_loss_sum(denormalize_xy(pred), denormalize_xy(gt_pts))
-    norm = max(num_pos, 1)
+    cls_target[li, bi, rows, gt.labels[bi, gi]] = 1.0
+    gt_pts = gt.orders[bi, gi, best[li, bi, rows, gi]]  # (n,P,2), each pair's best order
+    pred = points[li, bi, rows]
+    pts_sum = (pred - gt_pts).abs().sum()
+    dir_sum = direction_loss_sum(denormalize_xy(pred), denormalize_xy(gt_pts))
+    norm = _per_layer_norm(len(m.pred), logits.shape[0])
     return sigmoid_focal_sum(logits, cls_target, cfg.focal_alpha, cfg.focal_gamma) / norm, pts_sum / norm, dir_sum / norm
+
+
+def map_layer_loss(logits, points, gts, cfg: LossConfig):
+    """logits (B,M,3), points (B,M,P,2) normalised; gts ``map_targets``' list or ``MapTargets``
+    -> (cls, pts, dir) unweighted."""
+    gt = gts if isinstance(gts, MapTargets) else stack_map_targets(gts)
+    return map_loss(logits[None], points[None], gt, cfg)
 
 
 # ---------------------------------------------------------------- motion and planning
@@ -130,9 +171,18 @@ def step_offsets(positions: torch.Tensor, start: torch.Tensor | None = None) -> 
     return torch.cat([first, positions[..., 1:, :] - positions[..., :-1, :]], -2)
 
 
+def flat_matches(matches, box_mask: torch.Tensor, device) -> Matched:
+    """Per-sample (pred_idx, gt_idx into the valid GT) pairs and box_mask (B,G) -> ``Matched``."""
+    valid = box_mask.cpu().numpy()
+    parts = [(np.full(len(r), i), r.cpu().numpy(), np.flatnonzero(valid[i])[c.cpu().numpy()]) for i, (r, c) in enumerate(matches)]
+    flat = np.concatenate([np.stack(p).astype(np.int64).reshape(3, -1) for p in parts] or [np.zeros((3, 0), np.int64)], 1)
+    return Matched(*torch.from_numpy(flat).to(device).unbind(0))
+
+
 def motion_loss(trajs_rel, scores, matches, targets: Targets, cfg: LossConfig):
     """trajs_rel (B,Q,K,T,2) positions relative to the agent centre; scores (B,Q,K) logits; matches
-    from the last detection layer. Returns (reg, cls), unweighted.
+    from the last detection layer, per sample (pred_idx, gt_idx into the valid GT) or a flat
+    ``Matched``. Returns (reg, cls), unweighted.
 
     As VAD: the best mode has the smallest distance to the GT at the endpoint: with
     ``motion_best_mode_at="final"`` (VAD's ``get_best_fut_preds``) the final step's distance times
@@ -142,36 +192,33 @@ def motion_loss(trajs_rel, scores, matches, targets: Targets, cfg: LossConfig):
     over valid steps; mode focal loss over every query (one-hot best mode as above, all-zero
     otherwise); both divided by the number of matched agents (at least 1).
     """
-    b, q, k, t, _ = trajs_rel.shape
+    t = trajs_rel.shape[3]
+    m = matches if isinstance(matches, Matched) else flat_matches(matches, targets.box_mask, trajs_rel.device)
     cls_target = torch.zeros_like(scores)
-    reg_sum = trajs_rel.new_zeros(())
-    num_pos = 0
-    for i, (rows, cols) in enumerate(matches):
-        num_pos += len(rows)
-        if len(rows) == 0:
-            continue
-        g = torch.nonzero(targets.box_mask[i], as_tuple=False).squeeze(-1)[cols]
-        mask = targets.agent_future_mask[i, g]  # (n,T)
-        keep = mask.any(-1) if cfg.motion_best_mode_at == "last_valid" else torch.ones_like(mask[:, 0])
-        if not keep.any():
-            continue
-        g, rows, mask = g[keep], rows[keep], mask[keep]
-        n = len(rows)
-        gt = targets.agent_future[i, g] - targets.boxes[i, g, None, :2]  # (n,T,2) relative positions
-        pred = trajs_rel[i, rows]  # (n,K,T,2)
-        if cfg.motion_best_mode_at == "final":
-            last = torch.full((n,), t - 1, dtype=torch.long, device=mask.device)
-        else:
-            last = (mask.float() * torch.arange(1, t + 1, device=mask.device)).argmax(-1)
-        end_err = torch.linalg.norm(pred[torch.arange(n), :, last] - gt[torch.arange(n), last][:, None], dim=-1)
-        end_err = torch.where(mask[torch.arange(n), last][:, None], end_err, torch.zeros_like(end_err))
-        best = end_err.detach().argmin(-1)  # ties (an invalid final step): the first mode, as torch.argmin
-        chosen = pred[torch.arange(n), best]
-        if cfg.trajectory_target == "offsets":
-            chosen, gt = step_offsets(chosen), step_offsets(gt)
-        reg_sum = reg_sum + ((chosen - gt).abs() * mask[..., None]).sum()
-        cls_target[i, rows, best] = 1.0
-    norm = max(num_pos, 1)
+    norm = max(len(m.pred), 1)
+    bi, rows, g = m
+    mask = targets.agent_future_mask[bi, g]  # (n,T)
+    if cfg.motion_best_mode_at == "last_valid":
+        keep = mask.any(-1)
+        bi, rows, g, mask = bi[keep], rows[keep], g[keep], mask[keep]
+    n = len(rows)
+    if n == 0:
+        return trajs_rel.new_zeros(()), sigmoid_focal_sum(scores, cls_target, cfg.focal_alpha, cfg.focal_gamma) / norm
+    gt = targets.agent_future[bi, g] - targets.boxes[bi, g, None, :2]  # (n,T,2) relative positions
+    pred = trajs_rel[bi, rows]  # (n,K,T,2)
+    if cfg.motion_best_mode_at == "final":
+        last = torch.full((n,), t - 1, dtype=torch.long, device=mask.device)
+    else:
+        last = (mask.float() * torch.arange(1, t + 1, device=mask.device)).argmax(-1)
+    ar = torch.arange(n, device=mask.device)
+    end_err = torch.linalg.norm(pred[ar, :, last] - gt[ar, last][:, None], dim=-1)
+    end_err = torch.where(mask[ar, last][:, None], end_err, torch.zeros_like(end_err))
+    best = end_err.detach().argmin(-1)  # ties (an invalid final step): the first mode, as torch.argmin
+    chosen = pred[ar, best]
+    if cfg.trajectory_target == "offsets":
+        chosen, gt = step_offsets(chosen), step_offsets(gt)
+    reg_sum = ((chosen - gt).abs() * mask[..., None]).sum()
+    cls_target[bi, rows, best] = 1.0
     return reg_sum / norm, sigmoid_focal_sum(scores, cls_target, cfg.focal_alpha, cfg.focal_gamma) / norm
 
 
@@ -333,19 +380,12 @@ def constraint_inputs(outputs, cfg: LossConfig) -> dict[str, torch.Tensor]:
 def vad_loss(outputs, targets: Targets, cfg: LossConfig) -> dict[str, torch.Tensor]:
     """Every weighted term by name, plus "total" (a scalar)."""
     dev = outputs.det_logits.device
-    zero = outputs.det_logits.new_zeros(())
-    terms = {k: zero for k in ("det_cls", "det_box", "map_cls", "map_pts", "map_dir")}
-    last_matches = None
-    for l in range(outputs.det_logits.shape[0]):
-        cls, box, last_matches = detection_layer_loss(outputs.det_logits[l], outputs.det_boxes[l], targets, cfg)
-        terms["det_cls"] = terms["det_cls"] + cfg.det_cls * cls
-        terms["det_box"] = terms["det_box"] + cfg.det_box * box
-    gts = map_targets(targets, cfg.map_polygon_both_directions)
-    for l in range(outputs.map_logits.shape[0]):
-        cls, pts, dirn = map_layer_loss(outputs.map_logits[l], outputs.map_points[l], gts, cfg)
-        terms["map_cls"] = terms["map_cls"] + cfg.map_cls * cls
-        terms["map_pts"] = terms["map_pts"] + cfg.map_pts * pts
-        terms["map_dir"] = terms["map_dir"] + cfg.map_dir * dirn
+    terms = {}
+    cls, box, _, last_matches = detection_loss(outputs.det_logits, outputs.det_boxes, targets, cfg)
+    terms["det_cls"], terms["det_box"] = cfg.det_cls * cls, cfg.det_box * box
+    gt = batched_map_targets(targets, cfg.map_polygon_both_directions)
+    cls, pts, dirn = map_loss(outputs.map_logits, outputs.map_points, gt, cfg)
+    terms["map_cls"], terms["map_pts"], terms["map_dir"] = cfg.map_cls * cls, cfg.map_pts * pts, cfg.map_dir * dirn
     reg, mcls = motion_loss(outputs.motion_trajs_rel, outputs.motion_scores, last_matches, targets, cfg)
     terms["motion_reg"] = cfg.motion_reg * reg
     terms["motion_cls"] = cfg.motion_cls * mcls
