@@ -36,7 +36,7 @@ def batches_for(cfg, batch_size: int, data: str | None, count: int):
 
 
 def time_train_step(model, cfg, batches, repeats: int) -> dict:
-    opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=2e-4, weight_decay=0.01)
+    opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=2e-4, weight_decay=0.01, fused=True)  # as engine/train.py
     model.train()
     parts = []
     for r in range(repeats + 1):
@@ -48,7 +48,7 @@ def time_train_step(model, cfg, batches, repeats: int) -> dict:
         t2 = time.perf_counter()
         opt.zero_grad(set_to_none=True)
         total.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 35.0)
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 35.0, foreach=True)
         opt.step()
         t3 = time.perf_counter()
         if r:  # the first step warms up allocators and caches

@@ -1,0 +1,65 @@
+"""Training throughput as `causalvad train` sees it: samples/s of a short run, for one or more
+source trees side by side (a checkout of an older commit beside this one), one at a time.
+
+    .venv/bin/python benchmarks/train_throughput.py --data worlds/nano --trees /tmp/old . \
+        --steps 150 --layout 1x2 --layout 2x1 [key=value ...]
+
+``--layout PxT``: P processes with T threads each; P > 1 runs torchrun (gloo DDP) with
+``train.batch_size`` per process, so its global batch is P times larger. The number is the
+training loop's own (log.jsonl's last ``samples_per_s``: samples over wall time since the first
+step, the val pass excluded). Runs go to a temporary folder and are deleted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+
+def run_once(tree: Path, data: str, preset: str, steps: int, processes: int, threads: int, overrides: list[str]) -> dict:
+    with tempfile.TemporaryDirectory(prefix="throughput-") as tmp:
+        out = Path(tmp) / "run"
+        args = ["train", "--data", data, "--out", str(out), "--preset", preset, "--threads", str(threads), "--quiet",
+                f"train.max_steps={steps}", "train.max_val_samples=8", *overrides]
+        if processes > 1:
+            cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={processes}", "-m", "causalvad", *args]
+        else:
+            cmd = [sys.executable, "-m", "causalvad", *args]
+        env = {**os.environ, "PYTHONPATH": str(tree), "OMP_NUM_THREADS": str(threads)}
+        done = subprocess.run(cmd, env=env, capture_output=True, text=True)
+        if done.returncode != 0:
+            raise SystemExit(f"{' '.join(cmd)} failed in {tree}:\n{done.stderr[-3000:]}")
+        records = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
+        last = [r for r in records if "samples_per_s" in r][-1]
+        return {"tree": str(tree), "layout": f"{processes}x{threads}", "steps": last["step"],
+                "samples_per_s": round(last["samples_per_s"], 1), "load_avg_1min": round(os.getloadavg()[0], 2)}
+
+
+def main(argv=None) -> list[dict]:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--data", required=True, help="a store folder with a train split")
+    p.add_argument("--trees", nargs="+", default=["."], help="source trees (folders holding the causalvad package)")
+    p.add_argument("--preset", default="nano")
+    p.add_argument("--steps", type=int, default=150)
+    p.add_argument("--layout", action="append", default=None, help="PxT: P processes with T threads each (default 1x2)")
+    p.add_argument("--rounds", type=int, default=1, help="repeat the whole set, interleaved, this many times")
+    p.add_argument("overrides", nargs="*", help="run config key=value")
+    args = p.parse_args(argv)
+    results = []
+    for _ in range(args.rounds):
+        for layout in args.layout or ["1x2"]:
+            processes, threads = (int(x) for x in layout.lower().split("x"))
+            for tree in args.trees:
+                result = run_once(Path(tree).resolve(), args.data, args.preset, args.steps, processes, threads, args.overrides)
+                print(json.dumps(result), flush=True)
+                results.append(result)
+    return results
+
+
+if __name__ == "__main__":
+    main()
