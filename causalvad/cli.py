@@ -20,7 +20,15 @@ from pathlib import Path
 OVERRIDES_HELP = "key=value overrides of the config (dotted keys, e.g. train.lr=1e-4 model.embed_dim=32); an unknown key is an error"
 
 
+def _presets_help() -> str:
+    """The run presets for a --preset help text, read from config.PRESETS."""
+    from causalvad.config import PRESETS
+
+    return " | ".join(PRESETS) + " (sparse-*: SparseDrive at that size, model.arch=sparsedrive)"
+
+
 def _parser() -> argparse.ArgumentParser:
+    presets_help = _presets_help()
     parser = argparse.ArgumentParser(
         prog="causalvad",
         description="CausalVAD in plain PyTorch: generate the Causal Driving World, train VAD, build the "
@@ -57,7 +65,7 @@ def _parser() -> argparse.ArgumentParser:
                                    "selected.pt, chosen on scenes held out of train.")
     p.add_argument("--data", required=True, help="store folder with train (and val) splits")
     p.add_argument("--out", required=True, help="run folder")
-    p.add_argument("--preset", default=None, help="smoke | nano | tiny (model size and schedule; default nano)")
+    p.add_argument("--preset", default=None, help=f"{presets_help} (model size and schedule; default nano)")
     p.add_argument("--epochs", type=int, default=None)
     p.add_argument("--max-steps", type=int, default=None, help="stop after N optimiser steps (overrides --epochs)")
     p.add_argument("--resume", action="store_true",
@@ -89,7 +97,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("overrides", nargs="*", help="scis.* overrides, e.g. scis.collect=confident")
 
     p = sub.add_parser("profile", help="parameters by stage and forward latency, VAD beside CausalVAD")
-    p.add_argument("--preset", default="nano")
+    p.add_argument("--preset", default="nano", help=f"{presets_help} (default nano)")
     p.add_argument("--repeats", type=int, default=10)
     p.add_argument("--device", default="cpu", help="cpu (default) or cuda")
     p.add_argument("--amp", choices=("none", "bf16"), default="none", help="none: fp32 (default); bf16: bfloat16 autocast")

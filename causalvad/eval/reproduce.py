@@ -7,6 +7,8 @@ Stages (each skipped when its output is already complete, so an interrupted run 
   dictionary   OUT/dictionaries/...-s{seed}.safetensors: K-means++ over the baseline's queries
   causalvad    OUT/runs/causalvad-s{seed}: VAD + PDM + IDM trained from scratch, same loss
   evaluate     OUT/metrics/{method}-s{seed}/{split}[__{condition}].json for every table cell
+  cross        (--full) SparseDrive and SparseDrive-I, each without and with SCIS, beside VAD and
+               CausalVAD: OUT/cross_paradigm.md and .json (causalvad/eval/cross_paradigm.py)
   report       OUT/report.md, OUT/tables.json, OUT/figures/*.png
 """
 
@@ -17,12 +19,15 @@ import platform
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from causalvad.atomic import atomic_write_text
 from causalvad.config import apply_overrides, run_preset
 from causalvad.eval.controls import stage_log as _log
+from causalvad.eval.cross_paradigm import SPARSE_I_STAGES, VAD_METHODS, cross_paradigm_stage
+from causalvad.eval.seed_stats import mean_std as _mean_std
+from causalvad.eval.seed_stats import planning_cell as _planning_cell
+from causalvad.eval.seed_stats import split_std as _split_std
 
 COUNTERFACTUAL_SPLITS = ("cf_empty_intersection", "cf_midblock_brake", "cf_jaywalk", "cf_cones_alone", "cf_cut_in")
 EGO_VELOCITY = {"x0.0": "ego_velocity=0.0", "x0.5": "ego_velocity=0.5", "x1.5": "ego_velocity=1.5", "100 m/s": "ego_velocity=100mps"}
@@ -80,14 +85,15 @@ class _Evaluator:
         self.out, self.world, self.progress = out, world, progress
         self.models: dict = {}
         self.states: dict = {}
+        self.configs: dict = {}
 
     def _model(self, run: Path):
         from causalvad.engine.checkpoint import describe_checkpoint
         from causalvad.engine.inference import load_trained
 
         if run not in self.models:
-            model, _, state = load_trained(final_checkpoint(run))
-            self.models[run], self.states[run] = model, state
+            model, cfg, state = load_trained(final_checkpoint(run))
+            self.models[run], self.states[run], self.configs[run] = model, state, cfg
             scored = describe_checkpoint(state)
             _log(f"scoring {scored['file']} ({scored['chosen']}, step {scored['step']})", self.progress)
         return self.models[run]
@@ -136,34 +142,27 @@ class _Evaluator:
         return result
 
 
-def _mean_std(values: list[float]) -> tuple[float, float]:
-    arr = np.array([v for v in values if v is not None], dtype=np.float64)
-    if arr.size == 0:
-        return float("nan"), float("nan")
-    return float(arr.mean()), float(arr.std(ddof=1)) if arr.size > 1 else 0.0
-
-
-def _planning_cell(results: list[dict], block: str = "planning") -> dict:
-    cell = {}
-    for metric in ("L2", "collision"):
-        cell[metric] = {h: _mean_std([r[block][metric][h] if r.get(block) else None for r in results]) for h in ("1s", "2s", "3s", "avg")}
-    return cell
-
-
-def _split_std(table: dict) -> tuple[dict, dict]:
-    """{... (mean, std) ...} -> ({... mean ...}, {... std ...})."""
-    if isinstance(table, tuple):
-        return table[0], table[1]
-    if isinstance(table, dict):
-        means, stds = {}, {}
-        for k, v in table.items():
-            means[k], stds[k] = _split_std(v)
-        return means, stds
-    return table, None
+def _vad_runs(base_cfg, world: Path, out: Path, seeds: int, progress: bool) -> dict[str, list[tuple[int, Path]]]:
+    """{"VAD": [(seed, run)], "CausalVAD": [...]}: per seed the baseline, its dictionary and CausalVAD from scratch."""
+    runs: dict[str, list[tuple[int, Path]]] = {"VAD": [], "CausalVAD": []}
+    for seed in range(seeds):
+        cfg = apply_overrides(base_cfg, [f"train.seed={seed}", "scis.mode=none"])
+        _log(f"seed {seed}: training the VAD baseline", progress)
+        vad = _train_stage(cfg, world, out / "runs" / f"vad-s{seed}", None, progress)
+        _log(f"seed {seed}: building the confounder dictionary", progress)
+        dict_cfg = apply_overrides(base_cfg, [f"scis.seed={seed}"])
+        dictionary = _dictionary_stage(vad, world, out / "dictionaries" / f"k10-3-6-kmeans++-s{seed}.safetensors", dict_cfg, progress)
+        _log(f"seed {seed}: training CausalVAD from scratch", progress)
+        causal_cfg = apply_overrides(base_cfg, [f"train.seed={seed}", "scis.mode=both", f"scis.seed={seed}"])
+        causal = _train_stage(causal_cfg, world, out / "runs" / f"causalvad-s{seed}", dictionary, progress)
+        runs["VAD"].append((seed, vad))
+        runs["CausalVAD"].append((seed, causal))
+    return runs
 
 
 def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=None, overrides=(), progress: bool = True,
-              closed_loop: bool = False) -> Path:
+              closed_loop: bool = False, sparse_i_stages: int = SPARSE_I_STAGES) -> Path:
+    """``sparse_i_stages``: the planning stages of the cross-paradigm table's SparseDrive-I rows (``--full`` only)."""
     from causalvad.world.config import world_preset
     from causalvad.world.generate import generate_world
 
@@ -181,19 +180,7 @@ def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=Non
 
     base_cfg = run_preset(preset, overrides)
     evaluator = _Evaluator(out, world, progress)
-    runs: dict[str, list[tuple[int, Path]]] = {"VAD": [], "CausalVAD": []}
-    for seed in range(seeds):
-        cfg = apply_overrides(base_cfg, [f"train.seed={seed}", "scis.mode=none"])
-        _log(f"seed {seed}: training the VAD baseline", progress)
-        vad = _train_stage(cfg, world, out / "runs" / f"vad-s{seed}", None, progress)
-        _log(f"seed {seed}: building the confounder dictionary", progress)
-        dict_cfg = apply_overrides(base_cfg, [f"scis.seed={seed}"])
-        dictionary = _dictionary_stage(vad, world, out / "dictionaries" / f"k10-3-6-kmeans++-s{seed}.safetensors", dict_cfg, progress)
-        _log(f"seed {seed}: training CausalVAD from scratch", progress)
-        causal_cfg = apply_overrides(base_cfg, [f"train.seed={seed}", "scis.mode=both", f"scis.seed={seed}"])
-        causal = _train_stage(causal_cfg, world, out / "runs" / f"causalvad-s{seed}", dictionary, progress)
-        runs["VAD"].append((seed, vad))
-        runs["CausalVAD"].append((seed, causal))
+    runs = _vad_runs(base_cfg, world, out, seeds, progress)
 
     # The audit's controls: the oracle (VAD on the decorrelated world) for every seed, the
     # heuristic de-confounders with --full; all scored on the default world like VAD.
@@ -242,6 +229,13 @@ def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=Non
 
     _log("the causal audit: paired interventions, event metrics, reliance", progress)
     extra = _audit_tables(out, world, oracle_world, preset, {**runs, **control}, seeds, progress)
+    cross_runs: dict = {}
+    if full:  # the cross-paradigm table (issue 14): SparseDrive and SparseDrive-I, each + SCIS, beside VAD and CausalVAD
+        _log(f"cross-paradigm (--full): SparseDrive and SparseDrive-I ({sparse_i_stages} stages), each + SCIS", progress)
+        tables["cross_paradigm"], cross_runs = cross_paradigm_stage(
+            preset, overrides, world, out, evaluator, runs, seeds, _train_stage, _dictionary_stage,
+            plan_stages=sparse_i_stages, progress=progress)
+        cross_runs = {row: r for row, r in cross_runs.items() if row not in VAD_METHODS}  # the new runs only
     specs = {m: [(s, str(src)) for s, src in srcs] for m, srcs in sources.items()}  # what drive --checkpoint takes
     if closed_loop or full:
         # not in the default demo yet: 20 routes x every planner costs more than its time budget leaves
@@ -257,7 +251,7 @@ def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=Non
     meta = {"preset": preset, "seeds": seeds, "protocol": "stp3", "collision": "grid", "eval_split": "val",
             "machine": f"{platform.machine()}, {torch.get_num_threads()} threads", "torch": torch.__version__,
             "wall_seconds": time.perf_counter() - started, "full": full, "closed_loop": closed_loop or full,
-            "checkpoint": "last.pt (final)", "checkpoints": _scored_checkpoints(out, {**runs, **control})}
+            "checkpoint": "last.pt (final)", "checkpoints": _scored_checkpoints(out, {**runs, **control, **cross_runs})}
     atomic_write_text(out / "tables.json", json.dumps({**means, **extra, "std": stds, "meta": meta}, indent=1))
     from causalvad.eval.report import write_figures, write_report
 
@@ -326,15 +320,15 @@ def _upstream_cell(results: list[dict]) -> dict:
 
 
 def _cost_table(cfg, evaluator: _Evaluator, runs: dict) -> dict:
-    from causalvad.engine.profile import dummy_inputs, latency_ms
-    from causalvad.model.vad import count_parameters
+    from causalvad.engine.profile import _parameter_counter, dummy_inputs, latency_ms
 
     cost = {}
     inputs = dummy_inputs(cfg)
     for method, srcs in runs.items():
         model = evaluator._model(srcs[0][1])
+        count = _parameter_counter(evaluator.configs[srcs[0][1]])  # VAD's stages or SparseDrive's
         latency = latency_ms(model, inputs, repeats=20)
-        cost[method] = {"parameters_M": (count_parameters(model)["total"] / 1e6, 0.0),
+        cost[method] = {"parameters_M": (count(model)["total"] / 1e6, 0.0),
                         "latency_ms": (latency, 0.0), "FPS": (1000.0 / latency, 0.0)}
     return cost
 
