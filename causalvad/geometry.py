@@ -87,6 +87,67 @@ def resample_polyline(points: np.ndarray, num: int | None = None, spacing: float
     return np.stack([np.interp(targets, s, points[:, 0]), np.interp(targets, s, points[:, 1])], axis=1)
 
 
+def resample_polylines(points: np.ndarray, num: int) -> np.ndarray:
+    """Batched ``resample_polyline(p, num)``: (N,P,2) m -> (N,num,2) m, every line resampled to
+    ``num`` points evenly spaced along its length, with the same numbers as the one-line version
+    (repeated points, closer than 1e-9 m to the previous point, are dropped first; a line with
+    fewer than two points left repeats its first point). P >= 1; float64 throughout; memory
+    about 40 * N * (num + P) bytes, so pass a few thousand lines at a time."""
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 3 or points.shape[2] != 2 or points.shape[1] < 1:
+        raise ValueError(f"resample_polylines: points must be (N,P,2) with P >= 1, got {points.shape}")
+    n_lines, n_pts = points.shape[:2]
+    if n_lines == 0 or n_pts == 1:
+        return np.repeat(points[:, :1], num, axis=1)
+    diff = np.diff(points, axis=1)
+    seg = np.sqrt(diff[..., 0] * diff[..., 0] + diff[..., 1] * diff[..., 1])     # (N,P-1), as np.linalg.norm
+    keep = np.concatenate([np.ones((n_lines, 1), bool), seg > 1e-9], axis=1)    # (N,P)
+    count = keep.sum(axis=1)                                                    # (N,) points kept
+    # kept points first, in order; the tail repeats the last kept point (zero-length segments)
+    order = np.argsort(~keep, axis=1, kind="stable")
+    slot = np.minimum(np.arange(n_pts)[None], (count - 1)[:, None])
+    rows = np.arange(n_lines)[:, None]
+    kept = points[rows, order[rows, slot]]                                      # (N,P,2)
+    diff = np.diff(kept, axis=1)
+    step = np.sqrt(diff[..., 0] * diff[..., 0] + diff[..., 1] * diff[..., 1])    # (N,P-1), 0 in the tail
+    s = np.concatenate([np.zeros((n_lines, 1)), np.cumsum(step, axis=1)], axis=1)   # (N,P) arc length
+    total = s[:, -1]
+    # np.linspace(0, total, num) line by line (the batched linspace changes formula as soon as one
+    # line has zero length)
+    if num > 1:
+        targets = np.arange(num)[None] * (total / (num - 1))[:, None] + 0.0     # (N,num)
+        targets[:, -1] = total
+    else:
+        targets = np.zeros((n_lines, num))
+    # np.interp line by line: segment j with s[j] <= t < s[j+1]; t at or past the end -> last point
+    j = np.zeros(targets.shape, np.int64)
+    for k in range(1, n_pts):
+        j += s[:, k:k + 1] <= targets
+    last = j >= (count - 1)[:, None]
+    j = np.minimum(j, np.maximum(count - 2, 0)[:, None]) + rows * n_pts          # flat index of s[row, j]
+    s_flat = s.reshape(-1)
+    x0, x1 = s_flat[j], s_flat[j + 1]                                            # (N,num)
+    at_knot = targets == x0
+    end = rows[:, 0] * n_pts + count - 1                                         # flat index of the last kept point
+    out = np.empty((n_lines, num, 2))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for d in range(2):  # one coordinate at a time: numpy is slow on a trailing axis of 2
+            fp = np.ascontiguousarray(kept[:, :, d]).reshape(-1)
+            y0, y1 = fp[j], fp[j + 1]
+            slope = (y1 - y0) / (x1 - x0)
+            val = slope * (targets - x0) + y0
+            val[at_knot] = y0[at_knot]
+            bad = np.isnan(val)
+            if bad.any():  # np.interp's fallbacks: from the segment's other end, then its flat value
+                val = np.where(bad, slope * (targets - x1) + y1, val)
+                val = np.where(np.isnan(val) & (y0 == y1), y0, val)
+            out[:, :, d] = np.where(last, fp[end][:, None], val)
+    degenerate = count < 2
+    if degenerate.any():
+        out[degenerate] = points[degenerate, :1]
+    return out
+
+
 def grid_centres(height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
     """Centres of a (height, width) grid over the perception range: ys (height,), xs (width,), metres."""
     ys = Y_MIN + (np.arange(height) + 0.5) * (Y_MAX - Y_MIN) / height

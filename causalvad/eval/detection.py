@@ -4,8 +4,11 @@ The devkit's ``accumulate`` (score-sorted greedy matching by centre distance, pr
 interpolated at 101 recall points, TP errors as cumulative means), ``calc_ap``, ``calc_tp``,
 ``DetectionBox``, ``EvalBoxes``, ``DetectionMetrics`` and the ``detection_cvpr_2019`` config
 (distance thresholds 0.5/1/2/4 m, TP errors at 2 m, min recall and precision 0.1, mAP weight 5)
-do all the work; this module only turns our arrays into devkit boxes and replays the few lines of
-``DetectionEval.evaluate`` that need a ``NuScenes`` object.
+do all the work; this module only turns our arrays into the devkit's boxes and replays the few
+lines of ``DetectionEval.evaluate`` that need a ``NuScenes`` object. ``accumulate`` itself (the
+matching) runs on arrays, with the same numbers (``detection_accumulate``; the tests hold it to
+the devkit's): building one ``DetectionBox`` per box and matching them one by one in Python took
+most of the evaluation's time.
 
 Adaptations (documented choices, config fields of ``DetectionMetricConfig``):
 
@@ -38,6 +41,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from causalvad.data.sample import DrivingSample
+from causalvad.eval.detection_accumulate import BoxArrays, accumulate
 from causalvad.geometry import DETECTION_CLASSES, X_MAX, X_MIN, Y_MAX, Y_MIN
 
 TP_NAMES = {"trans_err": "ATE", "scale_err": "ASE", "orient_err": "AOE", "vel_err": "AVE", "attr_err": "AAE"}
@@ -52,11 +56,6 @@ class DetectionMetricConfig:
     score_threshold: float = 0.0               # predictions below it are dropped first (0: keep all)
 
 
-def _quaternion_z(yaw: float) -> tuple[float, float, float, float]:
-    """Rotation by ``yaw`` about +z as a (w, x, y, z) quaternion (the devkit's order)."""
-    return (float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2)))
-
-
 def _in_range(boxes: np.ndarray, labels: np.ndarray, cfg: DetectionMetricConfig, class_range: dict) -> np.ndarray:
     if cfg.range_filter == "perception":
         return (boxes[:, 0] >= X_MIN) & (boxes[:, 0] <= X_MAX) & (boxes[:, 1] >= Y_MIN) & (boxes[:, 1] <= Y_MAX)
@@ -64,22 +63,6 @@ def _in_range(boxes: np.ndarray, labels: np.ndarray, cfg: DetectionMetricConfig,
         radius = np.array([class_range[DETECTION_CLASSES[int(c)]] for c in labels], dtype=float)
         return np.linalg.norm(boxes[:, :2], axis=1) < radius
     raise ValueError(f"detection metric: range_filter {cfg.range_filter!r} is unknown; expected 'perception' or 'devkit'")
-
-
-def _to_boxes(token: str, boxes, labels, velocities, scores=None):
-    from nuscenes.eval.detection.data_classes import DetectionBox
-
-    out = []
-    for i in range(len(boxes)):
-        x, y, z, w, l, h, yaw = (float(v) for v in boxes[i])
-        kwargs = {}
-        if scores is not None:
-            kwargs["detection_score"] = float(scores[i])
-        out.append(DetectionBox(
-            sample_token=token, translation=(x, y, z), size=(w, l, h), rotation=_quaternion_z(yaw),
-            velocity=(float(velocities[i][0]), float(velocities[i][1])), ego_translation=(x, y, z),
-            detection_name=DETECTION_CLASSES[int(labels[i])], **kwargs))
-    return out
 
 
 def _check_frame(name: str, i: int, boxes, scores, labels, velocities) -> None:
@@ -103,8 +86,7 @@ def detection_metrics(pred_boxes: Sequence, pred_scores: Sequence, pred_labels: 
     m, rad), pred_scores[f] (M,), pred_labels[f] (M,) int in the 10-class order, pred_velocities[f]
     (M,2) m/s. Returns {"mAP", "NDS", "NDS_aae_zero", "tp_errors": {ATE, ASE, AOE, AVE, AAE},
     "per_class": {class: {"AP", "AP@0.5", ..., "ATE", ...}}, "classes", "num_frames", ...}."""
-    from nuscenes.eval.common.data_classes import EvalBoxes
-    from nuscenes.eval.detection.algo import accumulate, calc_ap, calc_tp
+    from nuscenes.eval.detection.algo import calc_ap, calc_tp
     from nuscenes.eval.detection.config import config_factory
     from nuscenes.eval.detection.constants import TP_METRICS
     from nuscenes.eval.detection.data_classes import DetectionMetrics
@@ -113,6 +95,9 @@ def detection_metrics(pred_boxes: Sequence, pred_scores: Sequence, pred_labels: 
     if cfg.mean_over not in ("present", "all"):
         raise ValueError(f"detection metric: mean_over {cfg.mean_over!r} is unknown; expected 'present' or 'all'")
     devkit_cfg = config_factory(cfg.config_name)
+    if devkit_cfg.dist_fcn != "center_distance":
+        raise ValueError(f"detection metric: config {cfg.config_name!r} matches by {devkit_cfg.dist_fcn!r}; "
+                         "only center_distance is replayed")
     n_frames = len(gt_samples)
     for name, seq in (("pred_boxes", pred_boxes), ("pred_scores", pred_scores), ("pred_labels", pred_labels),
                       ("pred_velocities", pred_velocities)):
@@ -122,15 +107,16 @@ def detection_metrics(pred_boxes: Sequence, pred_scores: Sequence, pred_labels: 
     if len(set(tokens)) != len(tokens):
         raise ValueError("detection metric: sample tokens must be unique")
 
-    gt_eval, pred_eval = EvalBoxes(), EvalBoxes()
-    gt_counts = np.zeros(len(DETECTION_CLASSES), int)
+    gt_parts: tuple = ([], [], [])       # per frame: boxes (n,7), labels (n,), velocities (n,2)
+    pred_parts: tuple = ([], [], [], [])  # the same, then scores (n,): in range, descending score, at most the limit
     for i, sample in enumerate(gt_samples):
         boxes = np.asarray(sample.boxes, float).reshape(-1, 7)
         labels = np.asarray(sample.labels, np.int64)
-        _check_frame("gt_samples", i, boxes, None, labels, np.asarray(sample.velocities, float))
+        velocities = np.asarray(sample.velocities, float)
+        _check_frame("gt_samples", i, boxes, None, labels, velocities)
         keep = _in_range(boxes, labels, cfg, devkit_cfg.class_range)
-        gt_eval.add_boxes(sample.token, _to_boxes(sample.token, boxes[keep], labels[keep], sample.velocities[keep]))
-        np.add.at(gt_counts, labels[keep], 1)
+        for part, value in zip(gt_parts, (boxes[keep], labels[keep], velocities[keep])):
+            part.append(value)
 
         pb = np.asarray(pred_boxes[i], float).reshape(-1, 7)
         ps = np.asarray(pred_scores[i], float).reshape(-1)
@@ -140,14 +126,19 @@ def detection_metrics(pred_boxes: Sequence, pred_scores: Sequence, pred_labels: 
         keep = _in_range(pb, pl, cfg, devkit_cfg.class_range) & (ps >= cfg.score_threshold)
         pb, ps, pl, pv = pb[keep], ps[keep], pl[keep], pv[keep]
         order = np.argsort(-ps, kind="stable")[: cfg.max_boxes_per_sample]
-        pred_eval.add_boxes(sample.token, _to_boxes(sample.token, pb[order], pl[order], pv[order], ps[order]))
+        for part, value in zip(pred_parts, (pb[order], pl[order], pv[order], ps[order])):
+            part.append(value)
+    frames = range(n_frames)
+    gt_boxes = BoxArrays.concat(frames, *gt_parts)
+    pred_boxes_all = BoxArrays.concat(frames, *pred_parts)
+    gt_counts = np.bincount(gt_boxes.labels, minlength=len(DETECTION_CLASSES))
 
     metrics = DetectionMetrics(devkit_cfg)
     per_class: dict = {}
     for class_name in DETECTION_CLASSES:  # our order; the devkit's config holds the same ten
         entry: dict = {"num_gt": int(gt_counts[DETECTION_CLASSES.index(class_name)])}
-        for dist_th in devkit_cfg.dist_ths:
-            md = accumulate(gt_eval, pred_eval, class_name, devkit_cfg.dist_fcn_callable, dist_th)
+        mds = accumulate(gt_boxes, pred_boxes_all, DETECTION_CLASSES.index(class_name), devkit_cfg.dist_ths)
+        for dist_th, md in zip(devkit_cfg.dist_ths, mds):
             ap = calc_ap(md, devkit_cfg.min_recall, devkit_cfg.min_precision)
             metrics.add_label_ap(class_name, dist_th, ap)
             entry[f"AP@{dist_th}"] = ap
