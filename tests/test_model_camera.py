@@ -71,6 +71,43 @@ def test_spatial_cross_attention_reads_only_the_hit_camera():
         assert torch.all(per_cam[others] == 0)
 
 
+def _sca_every_camera(sca, query, query_pos, features, reference, hit):
+    """The plain form: every query sampled on every camera, the cameras it misses zeroed."""
+    from causalvad.model.deformable import sample_values
+
+    b, n_cam, d, fh, fw = features.shape
+    nq = query.shape[1]
+    q = query + query_pos
+    off = sca.offsets(q).view(b, 1, nq, sca.heads, sca.anchors, sca.points, 2) / q.new_tensor([fw, fh])
+    wts = sca.weights(q).view(b, 1, nq, sca.heads, sca.anchors * sca.points).softmax(-1)
+    loc = (reference[:, :, :, None, :, None, :] + off).reshape(b * n_cam, nq, sca.heads, -1, 2)
+    wts = wts.expand(b, n_cam, -1, -1, -1).reshape(b * n_cam, nq, sca.heads, -1)
+    v = sca.value_proj(features.flatten(3).transpose(2, 3)).transpose(2, 3).reshape(b * n_cam, sca.heads, d // sca.heads, fh, fw)
+    per_cam = sample_values(v, loc, wts).view(b, n_cam, nq, d)
+    cam_hit = hit.any(-1).to(per_cam.dtype)
+    summed = (per_cam * cam_hit.unsqueeze(-1)).sum(1)
+    return sca.output_proj(summed / cam_hit.sum(1).clamp(min=1.0).unsqueeze(-1))
+
+
+def test_spatial_cross_attention_rebatched_equals_every_camera_for_every_query():
+    torch.manual_seed(1)
+    d = 16
+    sca = SpatialCrossAttention(d, heads=4, points=8, anchors=4).double()
+    for p in sca.parameters():
+        torch.nn.init.normal_(p, std=0.2)  # offsets and weights start at zero: make them count
+    query = torch.randn(2, 40, d, dtype=torch.float64, requires_grad=True)
+    feats = torch.randn(2, 6, d, 4, 8, dtype=torch.float64, requires_grad=True)
+    ref = torch.rand(2, 6, 40, 4, 2, dtype=torch.float64)
+    hit = torch.rand(2, 6, 40, 4) < 0.15  # some queries hit no camera, some several
+    hit[1, 2] = False  # a camera no query hits
+    got = sca(query, torch.zeros_like(query), feats, ref, hit)
+    want = _sca_every_camera(sca, query, torch.zeros_like(query), feats, ref, hit)
+    assert torch.allclose(got, want, atol=1e-12)
+    weights = torch.randn_like(got)
+    for a, b in zip(torch.autograd.grad((got * weights).sum(), [query, feats]), torch.autograd.grad((want * weights).sum(), [query, feats])):
+        assert torch.allclose(a, b, atol=1e-12)
+
+
 def test_preprocess_scales_intrinsics_with_the_resize():
     k, _ = rig()
     images = torch.full((1, 6, 3, H, W), 128, dtype=torch.uint8)

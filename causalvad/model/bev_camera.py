@@ -142,10 +142,21 @@ class SpatialCrossAttention(nn.Module):
         wts = wts.expand(b, n_cam, -1, -1, -1).reshape(b * n_cam, nq, self.heads, -1)
         v = self.value_proj(features.flatten(3).transpose(2, 3))  # (B,N,hw,D)
         v = v.transpose(2, 3).reshape(b * n_cam, self.heads, d // self.heads, fh, fw)
-        per_cam = sample_values(v, loc, wts).view(b, n_cam, nq, d)
-        cam_hit = hit.any(-1).to(per_cam.dtype)  # (B,N,Nq)
-        summed = (per_cam * cam_hit.unsqueeze(-1)).sum(1)
-        count = cam_hit.sum(1).clamp(min=1.0).unsqueeze(-1)
+        cam_hit = hit.any(-1)  # (B,N,Nq)
+        # BEVFormer's rebatching: each camera samples only the queries whose pillar it hits (about a
+        # sixth of them each on six cameras), padded to the most any camera has; the others would be
+        # multiplied by zero below, so the result is the same as sampling every query on every camera
+        counts = cam_hit.flatten(0, 1).sum(1)  # (B*N,)
+        width = max(1, int(counts.max()))
+        order = torch.argsort((~cam_hit).flatten(0, 1).to(torch.int8), dim=1, stable=True)[:, :width]  # hit queries first
+        valid = (torch.arange(width, device=order.device)[None] < counts[:, None]).to(wts.dtype)  # (B*N,L)
+        s = loc.shape[3]
+        loc = loc.gather(1, order[:, :, None, None, None].expand(-1, -1, self.heads, s, 2))
+        wts = wts.gather(1, order[:, :, None, None].expand(-1, -1, self.heads, s)) * valid[:, :, None, None]
+        sampled = sample_values(v, loc, wts)  # (B*N,L,D), padding rows zero
+        rows = (order + (torch.arange(b * n_cam, device=order.device) // n_cam * nq)[:, None]).flatten()
+        summed = sampled.new_zeros(b * nq, d).index_add(0, rows, sampled.reshape(-1, d)).view(b, nq, d)
+        count = cam_hit.sum(1).clamp(min=1).unsqueeze(-1).to(summed.dtype)
         return self.output_proj(summed / count)
 
 
