@@ -13,9 +13,10 @@ Per scored frame, from one clean pass and one ablated pass through the planning 
   uniform_share        matched / Q: the share uniform attention would give (the bar to beat)
   entropy, max_weight  of the ego-agent attention (nats; the maximum is ln Q)
   removed_m            mean over the 6 steps of ‖plan' − plan‖ (m) when the matched agents'
-                       queries are zeroed at the ``agents_before_planning`` site (the other
-                       queries, and everything upstream, unchanged). Frames without a matched
-                       agent move 0 by construction and are left out of its mean.
+                       queries are zeroed at the ``agents_before_planning`` site, at every
+                       call of it (the other queries, and everything upstream, unchanged).
+                       Frames without a matched agent move 0 by construction and are left out
+                       of its mean.
 
 ``agent_use(model, store)`` returns the per-frame arrays; ``summarize_agent_use`` the means with a
 95 % interval from the audit's bootstrap (``estimate.py``) over scenes. The model is reached only
@@ -77,9 +78,8 @@ def agent_use(model, store, limit: int = 0, max_dist_m: float = MAX_DIST_M, prog
         raise RuntimeError("agent use: predictions are not in store order")
     matched = np.stack([match_predicted_agents(predictions["det_boxes"][i, :, :2], predictions["det_scores"][i], s.boxes[:, :2], max_dist_m)
                         for i, s in enumerate(samples)])
-    agents = banks["agents"]
-    removed_bank = agents.clone()
-    removed_bank[torch.from_numpy(matched)] = 0.0
+    agents = banks["agents"]  # (F, C, Q, D): every call of the site (SparseDrive: each layer / stage) loses the matched agents
+    removed_bank = agents.masked_fill(torch.from_numpy(matched)[:, None, :, None], 0.0)
     removed = plans_with_site_inputs(model, store, "agents", removed_bank, np.arange(n), limit=limit)
     moved = displacement(predictions["plan"], removed)
     has_agent = matched.any(1)

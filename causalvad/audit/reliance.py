@@ -14,10 +14,21 @@ given the *wrong* input?
 
 The replacement acts on the site's *input*: a SCIS module at the site (IDM) sees the swapped
 queries, as it would see a real scene's. Queries are recorded in a first, clean pass (which is
-also the audit's clean prediction) and replayed in order; the model is reached only through
-``model.sites.get`` / ``set`` and every site is restored afterwards, also on error. Each site is
-called once per forward, so the replacement walks through the frames batch by batch; a model that
-calls it otherwise is caught (the frame count would not match).
+also the audit's clean prediction) and replayed; the model is reached only through
+``model.sites.get`` / ``set`` and hooks that count its forward passes (and read each one's plan),
+and every site and hook is restored afterwards, also on error.
+
+A site may be called several times per forward: SparseDrive's ego reads the agents through
+``agents_before_planning`` in every joint motion layer and every SparseDrive-I stage. The
+intervention applies at *every* call: call k of frame i is fed call k of the donor frame (the
+donor's queries at the same layer / stage, the same kind of tensor), or zeros. Each call is the
+ego reading the agents; replacing only one would leave the true scene readable through the others
+and understate the reliance. So a recorded bank is (F, C, N, D): store frames, calls in forward
+order (C = 1 for VAD), and every forward must call the site C times. Frames are keyed by store
+index, not call order: a temporal model (SparseDrive; VAD with a temporal BEV) runs scenes side by
+side (``engine.inference.scene_lanes``), so the frames each forward covers follow predict's schedule
+at ``BATCH_SIZE``, checked against the clean pass's plans; the swap's derangement is over store
+frames, so only then does it keep every donor in another scene.
 """
 
 from __future__ import annotations
@@ -60,45 +71,116 @@ def scene_derangement(scenes, seed: int = 0) -> np.ndarray:
     return perm
 
 
-class QueryRecorder(nn.Module):
-    """Passes queries (B, N, D) to the wrapped site unchanged and keeps a CPU copy of them."""
+BATCH_SIZE = 8  # predict's batch (a temporal model: lanes), fixed so the recording and every replay run one schedule
 
-    def __init__(self, site: nn.Module):
+
+def forward_frames(model, store, n: int, batch_size: int = BATCH_SIZE) -> list[np.ndarray]:
+    """The store frames of each of ``predict``'s forward passes over the first n frames, in call order."""
+    from causalvad.engine.inference import scene_lanes
+
+    if getattr(model, "temporal", False):
+        starts = np.asarray(store.scene_starts()[:n], dtype=bool).copy()
+        if n:
+            starts[0] = True
+        return [frames for _, frames in scene_lanes(starts, batch_size)]
+    return [np.arange(b, min(b + batch_size, n), dtype=np.int64) for b in range(0, n, batch_size)]
+
+
+class ForwardClock:
+    """Which forward pass of the model is running (-1 before the first); a forward pre-hook ticks it."""
+
+    def __init__(self):
+        self.forward = -1
+
+    def __call__(self, module, args):
+        self.forward += 1
+
+    def now(self) -> int:
+        if self.forward < 0:
+            raise RuntimeError("reliance: a site was called outside a forward pass of the model")
+        return self.forward
+
+
+@contextlib.contextmanager
+def counting_forwards(model, clock: ForwardClock, plans: list | None = None):
+    """Ticks ``clock`` at every forward of ``model``; with ``plans``, appends each forward's plan (B, 6, 2)."""
+    handles = [model.register_forward_pre_hook(clock)]
+    if plans is not None:
+        handles.append(model.register_forward_hook(lambda module, args, out: plans.append(out.plan.detach().float().cpu())))
+    try:
+        yield clock
+    finally:
+        for handle in handles:
+            handle.remove()
+
+
+class QueryRecorder(nn.Module):
+    """Passes queries (B, N, D) to the wrapped site unchanged and keeps a CPU copy of every call, per forward."""
+
+    def __init__(self, site: nn.Module, clock: ForwardClock):
         super().__init__()
-        self.site = site
-        self.batches: list[torch.Tensor] = []
+        self.site, self.clock = site, clock
+        self.forwards: list[list[torch.Tensor]] = []
 
     def forward(self, queries: torch.Tensor) -> torch.Tensor:
-        self.batches.append(queries.detach().float().cpu())
+        f = self.clock.now()
+        self.forwards.extend([] for _ in range(f + 1 - len(self.forwards)))
+        self.forwards[f].append(queries.detach().float().cpu())
         return self.site(queries)
 
-    def bank(self) -> torch.Tensor:
-        """(F, N, D) every recorded frame, in call order."""
-        return torch.cat(self.batches) if self.batches else torch.zeros(0)
+    def bank(self, frames: list[np.ndarray], n: int, name: str = "the site") -> torch.Tensor:
+        """(n, C, N, D) every call of every frame, by store frame (``frames``: each forward's)."""
+        if not any(self.forwards):
+            return torch.zeros(0)
+        calls = self.forwards + [[] for _ in range(len(frames) - len(self.forwards))]
+        counts = sorted({len(c) for c in calls})
+        if len(counts) != 1:
+            raise RuntimeError(f"reliance: {name} was called {counts[0]} to {counts[-1]} times per forward pass; the replay needs a fixed number")
+        first = calls[0][0]
+        bank = torch.zeros(n, counts[0], *first.shape[1:])
+        for f, (fr, cs) in enumerate(zip(frames, calls)):
+            if any(c.shape != (len(fr), *first.shape[1:]) for c in cs):
+                raise RuntimeError(f"reliance: {name} got {[tuple(c.shape) for c in cs]} in forward {f}, expected "
+                                   f"{len(fr)} frames of {tuple(first.shape[1:])} at every call")
+            bank[torch.as_tensor(fr)] = torch.stack(cs, 1)
+        return bank
 
 
 class QueryReplacement(nn.Module):
-    """Feeds the wrapped site ``bank[order[i]]`` (or zeros when ``bank`` is None) in place of
-    frame i's queries, frames taken in call order."""
+    """Feeds the wrapped site, at call k of a forward covering store frames ``frames[f]``, the
+    rows ``bank[order[frames[f]], k]`` (zeros when ``bank`` is None) in place of its queries."""
 
-    def __init__(self, site: nn.Module, bank: torch.Tensor | None, order: np.ndarray | None, num_frames: int):
+    def __init__(self, site: nn.Module, bank: torch.Tensor | None, order: np.ndarray | None, frames: list[np.ndarray],
+                 clock: ForwardClock):
         super().__init__()
-        self.site = site
+        self.site, self.clock, self.frames = site, clock, frames
         self.bank, self.order = bank, None if order is None else np.asarray(order, dtype=np.int64)
-        self.num_frames = num_frames
-        self.cursor = 0
+        self.calls = [0] * len(frames)  # calls seen per forward
 
     def forward(self, queries: torch.Tensor) -> torch.Tensor:
-        rows = range(self.cursor, self.cursor + queries.shape[0])
-        self.cursor += queries.shape[0]
-        if self.cursor > self.num_frames:
-            raise RuntimeError(f"reliance: the site was called for {self.cursor} frames, only {self.num_frames} were recorded")
+        f = self.clock.now()
+        if f >= len(self.frames):
+            raise RuntimeError(f"reliance: the model ran {f + 1} forward passes, only {len(self.frames)} were recorded")
+        k, frames = self.calls[f], self.frames[f]
+        self.calls[f] += 1
+        if queries.shape[0] != len(frames):
+            raise RuntimeError(f"reliance: forward {f} gave the site {queries.shape[0]} frames, the recorded schedule {len(frames)}")
         if self.bank is None:
             return self.site(torch.zeros_like(queries))
-        source = self.bank[torch.as_tensor(self.order[rows.start:rows.stop])]
+        if k >= self.bank.shape[1]:
+            raise RuntimeError(f"reliance: the site was called {k + 1} times in forward {f}, only {self.bank.shape[1]} were recorded")
+        source = self.bank[torch.as_tensor(self.order[frames]), k]
         if source.shape != queries.shape:
             raise RuntimeError(f"reliance: recorded queries {tuple(source.shape)} do not fit the site's {tuple(queries.shape)}")
         return self.site(source.to(device=queries.device, dtype=queries.dtype))
+
+    def check_complete(self, name: str) -> None:
+        want = self.bank.shape[1] if self.bank is not None else None
+        wrong = [(f, c) for f, c in enumerate(self.calls) if c == 0 or (want is not None and c != want)]
+        if wrong:
+            f, c = wrong[0]
+            raise RuntimeError(f"reliance: site {name} was called {c} times in forward {f} of {len(self.calls)}"
+                               + (f"; {want} were recorded" if want is not None else ""))
 
 
 def _sites(model):
@@ -124,30 +206,43 @@ def wrapped_sites(model, wrappers: dict):
             sites.set(name, module)
 
 
+def _frames_run(store, limit: int) -> int:
+    return min(len(store), limit) if limit > 0 else len(store)
+
+
 def record_site_inputs(model, store, limit: int = 0, progress: bool = False) -> tuple[dict, dict]:
-    """(clean predictions of ``engine.inference.predict``, {input: (F, N, D) queries entering its site})."""
+    """(clean predictions of ``engine.inference.predict``, {input: (F, C, N, D) queries entering
+    its site: store frames, the C calls of a forward in order})."""
     from causalvad.engine.inference import predict
 
-    with wrapped_sites(model, {site: QueryRecorder for site in SITE_OF.values()}) as rec:
-        predictions = predict(model, store, limit=limit, progress=progress)
-    return predictions, {key: rec[site].bank() for key, site in SITE_OF.items()}
+    n = _frames_run(store, limit)
+    frames = forward_frames(model, store, n)
+    clock, plans = ForwardClock(), []
+    with counting_forwards(model, clock, plans), \
+            wrapped_sites(model, {site: lambda s: QueryRecorder(s, clock) for site in SITE_OF.values()}) as rec:
+        predictions = predict(model, store, batch_size=BATCH_SIZE, limit=limit, progress=progress)
+    if len(plans) != len(frames) or any(not np.array_equal(p.numpy(), predictions["plan"][fr], equal_nan=True) for p, fr in zip(plans, frames)):
+        raise RuntimeError(f"reliance: predict's {len(plans)} forward passes do not cover the frames in the order "
+                           f"forward_frames expects ({len(frames)} passes); the replay would mix frames up")
+    return predictions, {key: rec[site].bank(frames, n, site) for key, site in SITE_OF.items()}
 
 
 def plans_with_site_inputs(model, store, target: str, bank: torch.Tensor | None, order: np.ndarray | None,
                            limit: int = 0, progress: bool = False) -> np.ndarray:
-    """(F, 6, 2) plans with frame i's ``target`` ("agents" | "map") queries replaced by
-    ``bank[order[i]]`` (``bank`` None: by zeros). F = the frames ``bank`` was recorded on."""
+    """(F, 6, 2) plans with every call k of frame i's ``target`` ("agents" | "map") site fed
+    ``bank[order[i], k]`` (``bank`` None: zeros). F = the frames ``bank`` (F, C, N, D) was recorded on."""
     from causalvad.engine.inference import predict
 
     if target not in SITE_OF:
         raise ValueError(f"reliance: target {target!r} is unknown; expected one of {tuple(SITE_OF)}")
-    n = min(len(store), limit) if limit > 0 else len(store)
-    if bank is not None and (len(bank) != n or order is None or len(order) != n):
-        raise ValueError(f"reliance: {len(bank)} recorded frames and a permutation of {None if order is None else len(order)} for {n} frames")
-    with wrapped_sites(model, {SITE_OF[target]: lambda site: QueryReplacement(site, bank, order, n)}) as rep:
-        plans = predict(model, store, limit=limit, progress=progress)["plan"]
-    if rep[SITE_OF[target]].cursor != n:
-        raise RuntimeError(f"reliance: site {SITE_OF[target]} saw {rep[SITE_OF[target]].cursor} frames for {n} predicted")
+    n = _frames_run(store, limit)
+    if bank is not None and (len(bank) != n or bank.ndim < 3 or order is None or len(order) != n):
+        raise ValueError(f"reliance: {len(bank)} recorded frames (bank {tuple(bank.shape)}, expected (F, C, N, D)) and a "
+                         f"permutation of {None if order is None else len(order)} for {n} frames")
+    frames, clock, name = forward_frames(model, store, n), ForwardClock(), SITE_OF[target]
+    with counting_forwards(model, clock), wrapped_sites(model, {name: lambda site: QueryReplacement(site, bank, order, frames, clock)}) as rep:
+        plans = predict(model, store, batch_size=BATCH_SIZE, limit=limit, progress=progress)["plan"]
+    rep[name].check_complete(name)
     return plans
 
 

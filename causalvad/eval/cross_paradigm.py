@@ -17,9 +17,9 @@ SparseDrive-I: ``plan_stages`` = ``SPARSE_I_STAGES``, 3 unless ``reproduce(spars
   + SCIS      OUT/runs/{prefix}-scis-s{seed}: trained from scratch, PDM + IDM, same loss
   evaluate    OUT/metrics/{prefix}[-scis]-s{seed}/val.json (the evaluation the VAD rows get)
   events      OUT/audit/events/{method}-s{seed}.json (+ .npz), every row, VAD's included: the audit
-              (``audit.run_audit``, as Table 8) on val only, without pairs or reliance; the same
-              event numbers as Table 8b, whose site replay (reliance) assumes each planning site is
-              called once per forward, which SparseDrive-I's stages (and motion_layers > 1) are not
+              (``audit.run_audit``, as Table 8) on val only, without pairs or reliance (the table
+              shows the events; reliance, which runs on SparseDrive too, would cost four more
+              passes per run); the same event numbers as Table 8b
   table       OUT/cross_paradigm.md and OUT/cross_paradigm.json (atomic; also tables.json's
               ``cross_paradigm``)
 
@@ -103,7 +103,7 @@ def event_audits(out: Path, world: Path, runs: dict[str, list[tuple[int, Path]]]
             if not path.exists():
                 stage_log(f"seed {seed}: event metrics of {method} on val", progress)
                 started = time.perf_counter()
-                # reliance_split names no audited split: the audit skips reliance and says so in the file
+                # reliance_split names no audited split: the audit skips reliance (the table does not show it) and says so in the file
                 audit = run_audit(str(Path(run) / "last.pt"), world, splits=["val"],
                                   cfg=AuditConfig(seed=seed, reliance_split="none"), progress=progress)
                 audit.summary["seconds"] = time.perf_counter() - started
