@@ -7,7 +7,9 @@ source trees side by side (a checkout of an older commit beside this one), one a
 ``--layout PxT``: P processes with T threads each; P > 1 runs torchrun (gloo DDP) with
 ``train.batch_size`` per process, so its global batch is P times larger. The number is the
 training loop's own (log.jsonl's last ``samples_per_s``: samples over wall time since the first
-step, the val pass excluded). Runs go to a temporary folder and are deleted.
+step, the val pass excluded), and ``steady_samples_per_s`` the rate over the last two thirds of
+the steps (without the start-up: shard decoding, the first step). Runs go to a temporary folder
+and are deleted.
 """
 
 from __future__ import annotations
@@ -31,13 +33,38 @@ def run_once(tree: Path, data: str, preset: str, steps: int, processes: int, thr
         else:
             cmd = [sys.executable, "-m", "causalvad", *args]
         env = {**os.environ, "PYTHONPATH": str(tree), "OMP_NUM_THREADS": str(threads)}
-        done = subprocess.run(cmd, env=env, capture_output=True, text=True)
+        # cwd outside every tree: ``python -m`` puts the working directory ahead of PYTHONPATH
+        done = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=tmp)
         if done.returncode != 0:
             raise SystemExit(f"{' '.join(cmd)} failed in {tree}:\n{done.stderr[-3000:]}")
         records = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
-        last = [r for r in records if "samples_per_s" in r][-1]
-        return {"tree": str(tree), "layout": f"{processes}x{threads}", "steps": last["step"],
-                "samples_per_s": round(last["samples_per_s"], 1), "load_avg_1min": round(os.getloadavg()[0], 2)}
+        logged = [r for r in records if "samples_per_s" in r]
+        # the log's samples_per_s is cumulative since the first step; the steady rate comes from the
+        # steps after the first third (the store's shards are decoded once, early: a start-up cost)
+        first, last = logged[len(logged) // 3], logged[-1]
+        per_step = processes * batch_size(tree, preset, overrides)
+        elapsed = [r["step"] * per_step / r["samples_per_s"] for r in (first, last)]
+        steady = (last["step"] - first["step"]) * per_step / (elapsed[1] - elapsed[0])
+        return {"tree": str(tree), "package": package_dir(tree), "layout": f"{processes}x{threads}", "steps": last["step"],
+                "samples_per_s": round(last["samples_per_s"], 1), "steady_samples_per_s": round(steady, 1),
+                "load_avg_1min": round(os.getloadavg()[0], 2)}
+
+
+def package_dir(tree: Path) -> str:
+    """Where ``import causalvad`` resolves with PYTHONPATH=tree (a check that the tree is the one timed)."""
+    code = "import causalvad, os; print(os.path.dirname(causalvad.__file__))"
+    done = subprocess.run([sys.executable, "-c", code], env={**os.environ, "PYTHONPATH": str(tree)},
+                          capture_output=True, text=True, check=True, cwd=tempfile.gettempdir())
+    return done.stdout.strip()
+
+
+def batch_size(tree: Path, preset: str, overrides: list[str]) -> int:
+    """train.batch_size of the preset with the overrides, as that tree resolves it."""
+    code = ("import sys; from causalvad.config import run_preset; "
+            "print(run_preset(sys.argv[1], sys.argv[2:]).train.batch_size)")
+    done = subprocess.run([sys.executable, "-c", code, preset, *overrides], env={**os.environ, "PYTHONPATH": str(tree)},
+                          capture_output=True, text=True, check=True, cwd=tempfile.gettempdir())
+    return int(done.stdout.strip())
 
 
 def main(argv=None) -> list[dict]:
