@@ -66,3 +66,15 @@ def test_train_amp_bf16_trains_on_cpu(tmp_path):
     log = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
     assert log and all(torch.isfinite(torch.tensor(r["loss/total"])) for r in log)
     assert "amp: bf16" in (tmp_path / "run" / "config.yaml").read_text()
+
+
+def test_bf16_on_a_cpu_without_native_bf16_warns_once(monkeypatch, caplog):
+    import causalvad.engine.precision as precision
+
+    monkeypatch.setattr(precision, "cpu_has_native_bf16", lambda: False)
+    monkeypatch.setattr(precision, "_warned", [])
+    with caplog.at_level("WARNING", logger="causalvad.engine.precision"):
+        for _ in range(3):
+            with precision.autocast("cpu", "bf16"):
+                pass
+    assert sum("without native bfloat16" in r.message for r in caplog.records) == 1
