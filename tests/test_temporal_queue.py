@@ -175,6 +175,17 @@ class _BevLog(torch.nn.Module):
         return out
 
 
+def _in_store_order(bevs, store, lanes: int = 8):
+    """predict's per-call BEVs (it runs a temporal model's scenes side by side in ``lanes``) -> (N,HW,D) in store order."""
+    from causalvad.engine.inference import scene_lanes
+
+    frames = torch.as_tensor(np.concatenate([f for _, f in scene_lanes(store.scene_starts(), lanes)]))
+    logged = torch.cat(bevs)
+    out = torch.empty_like(logged)
+    out[frames] = logged
+    return out
+
+
 @pytest.mark.parametrize("encoder", ["raster", "camera"])
 def test_queue_bev_matches_frame_by_frame_inference(tmp_path, encoder):
     """The equivalence, stated precisely. With queue_length L the queue gives frame t the BEV
@@ -194,7 +205,7 @@ def test_queue_bev_matches_frame_by_frame_inference(tmp_path, encoder):
     model.eval()
     log = _BevLog(model)
     predict(log, store, progress=False)
-    inference = torch.cat(log.bevs)  # (7,HW,D) in store order
+    inference = _in_store_order(log.bevs, store)  # (7,HW,D)
     model.train()  # the queue must run its history in eval mode and give the mode back
     modes = [m.training for m in model.modules()]
 
@@ -218,7 +229,7 @@ def test_queue_bev_matches_frame_by_frame_inference(tmp_path, encoder):
     later = _store(tmp_path / "later", samples=frames[1:4] + frames[4:])
     log.bevs.clear()
     predict(log, later, progress=False)
-    assert torch.allclose(trained[3], log.bevs[2][0], atol=1e-5, rtol=1e-5)
+    assert torch.allclose(trained[3], _in_store_order(log.bevs, later)[2], atol=1e-5, rtol=1e-5)
 
     # one frame at a time gives the same as the mixed-history batch above
     for t in every:
