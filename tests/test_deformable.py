@@ -10,11 +10,11 @@ def _reference_projection(linear, feature_map):
     return linear(feature_map.flatten(2).transpose(1, 2)).transpose(1, 2)
 
 
-def test_project_channels_is_the_linear_map_per_cell():
+def test_project_channels_is_the_linear_map_per_cell_without_its_bias():
     torch.manual_seed(0)
     linear = torch.nn.Linear(8, 6).double()
     x = torch.randn(2, 8, 3, 5, dtype=torch.float64)
-    assert torch.allclose(project_channels(linear, x), _reference_projection(linear, x))
+    assert torch.allclose(project_channels(linear, x), _reference_projection(linear, x) - linear.bias[:, None])
 
 
 def test_sample_then_project_matches_project_then_sample_with_samples_off_the_map():

@@ -31,19 +31,17 @@ def sample_values(value: torch.Tensor, locations: torch.Tensor, weights: torch.T
     return out.view(b, heads * dh, nq).transpose(1, 2)
 
 
-def project_channels(linear: nn.Linear, feature_map: torch.Tensor, bias: bool = True) -> torch.Tensor:
-    """``linear`` applied to every cell of ``feature_map`` (B,C,H,W) -> (B,C_out,H*W), channels first.
+def project_channels(linear: nn.Linear, feature_map: torch.Tensor) -> torch.Tensor:
+    """``linear``'s weight (no bias) applied to every cell of ``feature_map`` (B,C,H,W) -> (B,C_out,H*W),
+    channels first.
 
-    Equal to ``linear(feature_map.flatten(2).transpose(1, 2)).transpose(1, 2)``, but as one batched
-    matmul W (C_out,C) @ X (B,C,HW) it needs no transposed copy in or out: the result views as
-    (B,heads,Dh,H,W) for ``sample_values`` directly. ``bias`` False leaves the bias out (the caller
-    adds it after sampling, ``in_map_mass``).
+    Equal to ``linear(feature_map.flatten(2).transpose(1, 2)).transpose(1, 2)`` less the bias, but as
+    one batched matmul W (C_out,C) @ X (B,C,HW) it needs no transposed copy in or out: the result
+    views as (B,heads,Dh,H,W) for ``sample_values`` directly. The bias is added after sampling
+    (``in_map_mass``), one pass over the projected map fewer.
     """
     x = feature_map.flatten(2)
-    weight = linear.weight.expand(x.shape[0], -1, -1)
-    if linear.bias is None or not bias:
-        return torch.bmm(weight, x)
-    return torch.baddbmm(linear.bias[None, :, None].expand(x.shape[0], -1, x.shape[2]), weight, x)
+    return torch.bmm(linear.weight.expand(x.shape[0], -1, -1), x)
 
 
 def in_map_mass(locations: torch.Tensor, weights: torch.Tensor, h: int, w: int) -> torch.Tensor:
@@ -71,7 +69,7 @@ def project_then_sample(linear: nn.Linear, feature_map: torch.Tensor, locations:
     sampling (``in_map_mass``): one pass over the projected map fewer, forward and backward."""
     b, c, h, w = feature_map.shape
     heads = locations.shape[2]
-    v = project_channels(linear, feature_map, bias=False).view(b, heads, -1, h, w)
+    v = project_channels(linear, feature_map).view(b, heads, -1, h, w)
     return _add_bias(sample_values(v, locations, weights), linear.bias, in_map_mass(locations, weights, h, w))
 
 
