@@ -137,10 +137,11 @@ def predict(model, store, batch_size: int = 8, limit: int = 0, progress: bool = 
         order.append(frames)
         bar.update(len(batch))
     bar.close()
-    if not order:
-        return {k: np.concatenate(v, axis=0) for k, v in out.items()}
+    arrays = {k: np.concatenate(v, axis=0) for k, v in out.items()}
+    if not temporal or not order:  # batches in store order already
+        return arrays
     back = np.argsort(np.concatenate(order), kind="stable")  # lanes interleave scenes: back to store order
-    return {k: np.concatenate(v, axis=0)[back] for k, v in out.items()}
+    return {k: v[back] for k, v in arrays.items()}
 
 
 def save_predictions(path, predictions: dict) -> None:
