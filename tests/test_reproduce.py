@@ -98,7 +98,9 @@ def test_full_adds_the_three_ablations(smoke_run, tmp_path):
 @pytest.mark.slow
 def test_seeds_report_mean_and_std(smoke_run, tmp_path):
     out, report = _own_copy(smoke_run, tmp_path)
-    reproduce("smoke", out, seeds=2, progress=False)
+    reproduce("smoke", out, seeds=2, progress=False, jobs=2)  # seed 1's VAD and oracle train side by side
+    for run in ("vad-s1", "oracle-s1", "causalvad-s1"):
+        assert (out / "runs" / run / "summary.json").exists()
     tables = json.loads((out / "tables.json").read_text())
     assert tables["meta"]["seeds"] == 2
     runs = [json.loads((out / "metrics" / f"VAD-s{s}" / "val.json").read_text())["planning"]["L2"]["avg"] for s in (0, 1)]

@@ -171,6 +171,16 @@ def score_holdout(model, holdout, cfg: RunConfig, device) -> dict:
     return {"holdout/" + k.split("/", 1)[1]: v for k, v in evaluate_loss(model, holdout, cfg, device).items()}
 
 
+def _total_steps(train_cfg, steps_per_epoch: int) -> int:
+    return train_cfg.max_steps if train_cfg.max_steps > 0 else train_cfg.epochs * steps_per_epoch
+
+
+def planned_steps(train_cfg, train_store) -> int:
+    """The optimizer steps ``train`` makes in one process on ``train_store`` (for progress shown elsewhere)."""
+    indices, _, _ = prepare_selection(train_cfg, train_store)
+    return _total_steps(train_cfg, len(indices) // train_cfg.batch_size)
+
+
 def train(cfg: RunConfig, data_dir, out_dir, resume: bool = False, dictionary_path=None, progress: bool = True) -> dict:
     """Train ``cfg`` on ``data_dir``'s train split into ``out_dir``; returns a summary dict."""
     from tqdm import tqdm
@@ -194,7 +204,7 @@ def train(cfg: RunConfig, data_dir, out_dir, resume: bool = False, dictionary_pa
     if steps_per_epoch == 0:
         held = f" ({len(train_store) - len(train_indices)} held out by train.select_on)" if holdout is not None else ""
         raise ValueError(f"train split of {data_dir} has {len(train_indices)} training samples{held}: fewer than one batch of {cfg.train.batch_size} per process (train.batch_size)")
-    total_steps = cfg.train.max_steps if cfg.train.max_steps > 0 else cfg.train.epochs * steps_per_epoch
+    total_steps = _total_steps(cfg.train, steps_per_epoch)
     cfg, dictionary, dictionary_record = prepare_dictionary(cfg, dictionary_path)
     asked_resume = resume
     resume, state = decide_resume(cfg, out_dir, resume)

@@ -51,6 +51,10 @@ def add_eval_commands(sub) -> None:
                                                        "the heuristic de-confounders and the closed loop at 100 routes")
     p.add_argument("--closed-loop", action="store_true", help="also the closed-loop and zero-shot tables (20 routes; --full: 100)")
     p.add_argument("--data", default=None, help="reuse this world store instead of generating OUT/world")
+    p.add_argument("--jobs", type=int, default=None, metavar="N",
+                   help="trainings that need only a world (every seed's VAD and oracle, then every seed's CausalVAD) "
+                        "run up to N at once, the --threads split between them (default: --threads, so one thread "
+                        "each on a 2-core machine: 1.44x the samples/s of one 2-thread training there); 1: one at a time")
     p.add_argument("--quiet", action="store_true")
     p.add_argument("overrides", nargs="*", help="run config overrides applied to every model, e.g. train.epochs=2")
     p.set_defaults(handler=_cmd_reproduce)
@@ -87,9 +91,13 @@ def _cmd_evaluate(args) -> int:
 
 
 def _cmd_reproduce(args) -> int:
+    import torch
+
     from causalvad.eval.reproduce import reproduce
 
+    if args.jobs is not None and args.jobs < 1:
+        raise SystemExit(f"--jobs is {args.jobs}; expected a positive integer (trainings at once)")
     report = reproduce(args.preset, args.out, seeds=args.seeds, full=args.full, closed_loop=args.closed_loop, data_dir=args.data,
-                       overrides=args.overrides, progress=not args.quiet)
+                       overrides=args.overrides, progress=not args.quiet, jobs=args.jobs or torch.get_num_threads())
     print(f"wrote {report}")
     return 0

@@ -61,21 +61,19 @@ def pairs_stage(world: Path, path: Path, preset: str, progress: bool) -> Path:
     return path
 
 
-def control_runs(base_cfg, world: Path, oracle_world: Path, out: Path, seeds: int, full: bool, train_stage, progress: bool) -> dict:
-    """{method: [(seed, run folder)]}: the oracle for every seed, the heuristics with --full."""
-    runs = {ORACLE: []}
-    for seed in range(seeds):
-        cfg = apply_overrides(base_cfg, [f"train.seed={seed}", "scis.mode=none"])
-        stage_log(f"seed {seed}: training the oracle (VAD on the decorrelated world)", progress)
-        runs[ORACLE].append((seed, train_stage(cfg, oracle_world, out / "runs" / f"oracle-s{seed}", None, progress)))
+def control_jobs(base_cfg, world: Path, oracle_world: Path, out: Path, seeds: int, full: bool) -> dict:
+    """{method: [(seed, TrainingJob)]}: the oracle for every seed, the heuristics with --full."""
+    from causalvad.eval.parallel_training import TrainingJob
+
+    def job(prefix: str, seed: int, on: Path, extra: tuple = ()) -> tuple[int, TrainingJob]:
+        cfg = apply_overrides(base_cfg, [f"train.seed={seed}", "scis.mode=none", *extra])
+        return seed, TrainingJob(f"{prefix}-s{seed}", cfg, on, out / "runs" / f"{prefix}-s{seed}")
+
+    jobs = {ORACLE: [job("oracle", seed, oracle_world) for seed in range(seeds)]}
     if full:
         for name, (prefix, override) in HEURISTICS.items():
-            runs[name] = []
-            for seed in range(seeds):
-                cfg = apply_overrides(base_cfg, [f"train.seed={seed}", "scis.mode=none", override])
-                stage_log(f"seed {seed}: training the heuristic control {name!r}", progress)
-                runs[name].append((seed, train_stage(cfg, world, out / "runs" / f"{prefix}-s{seed}", None, progress)))
-    return runs
+            jobs[name] = [job(prefix, seed, world, (override,)) for seed in range(seeds)]
+    return jobs
 
 
 def audit_stage(out: Path, world: Path, pairs: Path, runs: dict, seeds: int, progress: bool) -> dict:

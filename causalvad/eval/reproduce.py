@@ -25,6 +25,8 @@ from causalvad.atomic import atomic_write_text
 from causalvad.config import apply_overrides, run_preset
 from causalvad.eval.controls import stage_log as _log
 from causalvad.eval.cross_paradigm import SPARSE_I_STAGES, VAD_METHODS, cross_paradigm_stage
+from causalvad.eval.parallel_training import TrainingJob, train_side_by_side
+from causalvad.eval.parallel_training import train_stage as _train_stage
 from causalvad.eval.seed_stats import mean_std as _mean_std
 from causalvad.eval.seed_stats import planning_cell as _planning_cell
 from causalvad.eval.seed_stats import split_std as _split_std
@@ -57,15 +59,6 @@ def final_checkpoint(run: Path) -> Path:
     checkpoint is never scored here (a legacy ``best.pt`` was chosen on val, the split scored
     here); tables.json's ``meta.checkpoints`` and every metrics file name the file scored."""
     return Path(run) / "last.pt"
-
-
-def _train_stage(cfg, world: Path, run: Path, dictionary: Path | None, progress: bool) -> Path:
-    from causalvad.engine.train import train
-
-    if (run / "summary.json").exists():
-        return run
-    train(cfg, world, run, resume=(run / "last.pt").exists(), dictionary_path=dictionary, progress=progress)
-    return run
 
 
 def _dictionary_stage(baseline_run: Path, world: Path, path: Path, cfg, progress: bool) -> Path:
@@ -142,27 +135,37 @@ class _Evaluator:
         return result
 
 
-def _vad_runs(base_cfg, world: Path, out: Path, seeds: int, progress: bool) -> dict[str, list[tuple[int, Path]]]:
-    """{"VAD": [(seed, run)], "CausalVAD": [...]}: per seed the baseline, its dictionary and CausalVAD from scratch."""
-    runs: dict[str, list[tuple[int, Path]]] = {"VAD": [], "CausalVAD": []}
-    for seed in range(seeds):
-        cfg = apply_overrides(base_cfg, [f"train.seed={seed}", "scis.mode=none"])
-        _log(f"seed {seed}: training the VAD baseline", progress)
-        vad = _train_stage(cfg, world, out / "runs" / f"vad-s{seed}", None, progress)
+def _vad_jobs(base_cfg, world: Path, out: Path, seeds: int) -> list[TrainingJob]:
+    """The VAD baseline of every seed (scis none): it needs nothing but the world."""
+    return [TrainingJob(f"vad-s{seed}", apply_overrides(base_cfg, [f"train.seed={seed}", "scis.mode=none"]), world,
+                        out / "runs" / f"vad-s{seed}") for seed in range(seeds)]
+
+
+def _vad_runs(base_cfg, world: Path, out: Path, seeds: int, progress: bool, jobs: int = 1,
+              threads: int | None = None) -> dict[str, list[tuple[int, Path]]]:
+    """{"VAD": [(seed, run)], "CausalVAD": [...]}: per seed the baseline, its dictionary and CausalVAD
+    from scratch; the CausalVAD runs of all seeds train side by side (at most ``jobs`` at once)."""
+    threads = threads or torch.get_num_threads()
+    vads = _vad_jobs(base_cfg, world, out, seeds)
+    train_side_by_side(vads, jobs, threads, progress, log=_log)
+    causal_jobs = []
+    for seed, vad in enumerate(vads):
         _log(f"seed {seed}: building the confounder dictionary", progress)
         dict_cfg = apply_overrides(base_cfg, [f"scis.seed={seed}"])
-        dictionary = _dictionary_stage(vad, world, out / "dictionaries" / f"k10-3-6-kmeans++-s{seed}.safetensors", dict_cfg, progress)
-        _log(f"seed {seed}: training CausalVAD from scratch", progress)
+        dictionary = _dictionary_stage(vad.run, world, out / "dictionaries" / f"k10-3-6-kmeans++-s{seed}.safetensors", dict_cfg, progress)
         causal_cfg = apply_overrides(base_cfg, [f"train.seed={seed}", "scis.mode=both", f"scis.seed={seed}"])
-        causal = _train_stage(causal_cfg, world, out / "runs" / f"causalvad-s{seed}", dictionary, progress)
-        runs["VAD"].append((seed, vad))
-        runs["CausalVAD"].append((seed, causal))
-    return runs
+        causal_jobs.append(TrainingJob(f"causalvad-s{seed}", causal_cfg, world, out / "runs" / f"causalvad-s{seed}", dictionary))
+    train_side_by_side(causal_jobs, jobs, threads, progress, log=_log)
+    return {"VAD": [(seed, job.run) for seed, job in enumerate(vads)],
+            "CausalVAD": [(seed, job.run) for seed, job in enumerate(causal_jobs)]}
 
 
 def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=None, overrides=(), progress: bool = True,
-              closed_loop: bool = False, sparse_i_stages: int = SPARSE_I_STAGES) -> Path:
-    """``sparse_i_stages``: the planning stages of the cross-paradigm table's SparseDrive-I rows (``--full`` only)."""
+              closed_loop: bool = False, sparse_i_stages: int = SPARSE_I_STAGES, jobs: int = 1) -> Path:
+    """``sparse_i_stages``: the planning stages of the cross-paradigm table's SparseDrive-I rows (``--full`` only).
+    ``jobs``: trainings that need nothing but a world (every seed's VAD and controls; then every
+    seed's CausalVAD) run at most this many at once, torch's threads split between them
+    (eval/parallel_training.py); 1 trains one at a time with every thread."""
     from causalvad.world.config import world_preset
     from causalvad.world.generate import generate_world
 
@@ -180,15 +183,20 @@ def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=Non
 
     base_cfg = run_preset(preset, overrides)
     evaluator = _Evaluator(out, world, progress)
-    runs = _vad_runs(base_cfg, world, out, seeds, progress)
+    threads = torch.get_num_threads()
 
     # The audit's controls: the oracle (VAD on the decorrelated world) for every seed, the
-    # heuristic de-confounders with --full; all scored on the default world like VAD.
+    # heuristic de-confounders with --full; all scored on the default world like VAD. They and
+    # the VAD baselines need nothing but their worlds, so they train side by side.
     from causalvad.eval import controls
 
     _log("the oracle world (the default world's marginals, decorrelated)", progress)
     oracle_world = controls.oracle_world_stage(world, out / "oracle_world", progress)
-    control = controls.control_runs(base_cfg, world, oracle_world, out, seeds, full, _train_stage, progress)
+    control_jobs = controls.control_jobs(base_cfg, world, oracle_world, out, seeds, full)
+    train_side_by_side([*_vad_jobs(base_cfg, world, out, seeds), *(job for items in control_jobs.values() for _, job in items)],
+                       jobs, threads, progress, log=_log)
+    runs = _vad_runs(base_cfg, world, out, seeds, progress, jobs, threads)
+    control = {method: [(seed, job.run) for seed, job in items] for method, items in control_jobs.items()}
     runs[controls.ORACLE] = control.pop(controls.ORACLE)
 
     sources: dict[str, list[tuple[int, object]]] = {m: list(r) for m, r in {**runs, **control}.items()}

@@ -1,0 +1,165 @@
+"""`reproduce`'s independent trainings run side by side, one process each, the cores split between them.
+
+Why: a nano training is too small to keep two cores busy as two threads of one process. Two
+1-thread trainings side by side finished 200 steps each in 64 s on this 2-core CPU, where one
+2-thread training took 46 s for its 200: 1.44x the samples per second (benchmarks/README.md).
+So the VAD baselines and the controls of every seed (none needs another's output) train
+together, and so do the CausalVAD runs once their dictionaries exist.
+
+This is not distributed training (that is ``torchrun``, engine/distributed.py): each process
+trains a whole, separate run with its own seed, exactly as ``causalvad train`` would, and writes
+its own run folder (atomic checkpoints; an interrupted run resumes from its last.pt). Workers are
+spawned (no fork of a process holding torch's thread pools) and each sets its torch threads before
+any work. A run trained with 1 thread differs from the same run with 2 threads in the last bits of
+its floating-point sums, as any change of thread count does; ``--jobs 1`` trains one at a time with
+every thread.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import multiprocessing
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+POLL_SECONDS = 2.0
+
+
+@dataclass(frozen=True)
+class TrainingJob:
+    """One run to train: ``cfg`` on ``world``'s train split into ``run`` (with a SCIS ``dictionary``)."""
+
+    label: str
+    cfg: object
+    world: Path
+    run: Path
+    dictionary: Path | None = None
+
+
+def train_stage(cfg, world: Path, run: Path, dictionary: Path | None, progress: bool) -> Path:
+    """Train one run unless it is finished (``summary.json``); resume it from ``last.pt`` if interrupted."""
+    from causalvad.engine.train import train
+
+    run = Path(run)
+    if (run / "summary.json").exists():
+        return run
+    train(cfg, world, run, resume=(run / "last.pt").exists(), dictionary_path=dictionary, progress=progress)
+    return run
+
+
+def worker_layout(jobs: int, threads: int, pending: int) -> tuple[int, int]:
+    """(processes, threads each) for ``pending`` trainings with at most ``jobs`` at once on ``threads`` threads."""
+    if jobs < 1 or threads < 1:
+        raise ValueError(f"--jobs and --threads must be positive, got jobs={jobs}, threads={threads}")
+    processes = max(1, min(jobs, pending, threads))
+    return processes, max(1, threads // processes)
+
+
+def train_side_by_side(jobs: list[TrainingJob], max_jobs: int, threads: int, progress: bool, log=None) -> None:
+    """Train every unfinished job, at most ``max_jobs`` at a time, ``threads`` torch threads in all.
+
+    One job (or ``max_jobs`` 1) trains in this process with every thread. Otherwise the first
+    failure is reported at once, the other trainings are let finish (their runs are kept), and
+    the failure is raised after them, naming its run."""
+    pending = [job for job in jobs if not (Path(job.run) / "summary.json").exists()]
+    if not pending:
+        return
+    processes, per_job = worker_layout(max_jobs, threads, len(pending))
+    if processes == 1:
+        for job in pending:
+            _say(log, progress, f"training {job.label}")
+            train_stage(job.cfg, job.world, job.run, job.dictionary, progress)
+        return
+    _say(log, progress, f"training {', '.join(j.label for j in pending)}: {processes} side by side, "
+                        f"{per_job} thread{'s' if per_job > 1 else ''} each (--jobs)")
+    context = multiprocessing.get_context("spawn")
+    failures: list[tuple[TrainingJob, BaseException]] = []
+    with concurrent.futures.ProcessPoolExecutor(processes, mp_context=context) as pool:
+        futures = {pool.submit(_train_in_worker, job, per_job): job for job in pending}
+        bars = _Bars(pending, progress)
+        remaining = set(futures)
+        while remaining:
+            done, remaining = concurrent.futures.wait(remaining, timeout=POLL_SECONDS)
+            bars.update()
+            for future in done:
+                job = futures[future]
+                if future.exception() is not None:
+                    failures.append((job, future.exception()))
+                    print(f"training {job.label} ({job.run}) failed: {future.exception()}; waiting for the other "
+                          "trainings to finish (their runs are kept)", file=sys.stderr)
+                else:
+                    bars.finish(job)
+        bars.close()
+    if failures:
+        job, error = failures[0]
+        raise RuntimeError(f"training {job.label} into {job.run} failed: {error}") from error
+
+
+def _train_in_worker(job: TrainingJob, threads: int) -> str:
+    from causalvad.threads import apply_threads
+
+    apply_threads(threads)  # before any torch work in this fresh (spawned) process
+    return str(train_stage(job.cfg, job.world, job.run, job.dictionary, progress=False))
+
+
+def _say(log, progress: bool, message: str) -> None:
+    if log is not None:
+        log(message, progress)
+
+
+class _Bars:
+    """One tqdm bar per side-by-side training, owned by this process: each run's progress is read
+    from the last step its log.jsonl records (the workers themselves print no bar)."""
+
+    def __init__(self, jobs: list[TrainingJob], enabled: bool):
+        from tqdm import tqdm
+
+        self.jobs = jobs
+        self.bars = {job.run: tqdm(total=_planned_steps(job), desc=job.label, position=i, disable=not enabled,
+                                   dynamic_ncols=True, leave=True) for i, job in enumerate(jobs)}
+        self.started = time.perf_counter()
+
+    def update(self) -> None:
+        for job in self.jobs:
+            step = _logged_step(Path(job.run) / "log.jsonl")
+            bar = self.bars[job.run]
+            if step > bar.n:
+                bar.update(step - bar.n)
+
+    def finish(self, job: TrainingJob) -> None:
+        bar = self.bars[job.run]
+        if bar.total and bar.n < bar.total:
+            bar.update(bar.total - bar.n)
+
+    def close(self) -> None:
+        for bar in self.bars.values():
+            bar.close()
+
+
+def _planned_steps(job: TrainingJob) -> int | None:
+    """The steps ``causalvad train`` will run for ``job`` (None if its store cannot be read yet)."""
+    from causalvad.data.store import StoreError, open_store
+    from causalvad.engine.train import planned_steps
+
+    try:
+        return planned_steps(job.cfg.train, open_store(job.world, "train", verify=False))
+    except (StoreError, OSError, ValueError):
+        return None
+
+
+def _logged_step(log_path: Path) -> int:
+    """The last step a run's log.jsonl records (0 before its first record)."""
+    import json
+
+    try:
+        lines = log_path.read_text().splitlines()
+    except OSError:
+        return 0
+    for line in reversed(lines):
+        try:
+            return int(json.loads(line).get("step", 0))
+        except (ValueError, AttributeError):
+            continue  # a line being written
+    return 0

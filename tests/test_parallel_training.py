@@ -1,0 +1,81 @@
+"""reproduce's side-by-side trainings (causalvad/eval/parallel_training.py)."""
+
+import json
+
+import pytest
+import torch
+from sample_factory import write_store
+
+from causalvad.config import run_preset
+from causalvad.engine.checkpoint import load_checkpoint
+from causalvad.eval.parallel_training import TrainingJob, _logged_step, train_side_by_side, train_stage, worker_layout
+
+
+@pytest.fixture(scope="module")
+def store_dir(tmp_path_factory):
+    return write_store(tmp_path_factory.mktemp("store"), {"train": 8, "val": 4}, num_shards=2, speed=lambda i: 3.0 + i % 3)
+
+
+def _cfg(seed: int):
+    return run_preset("smoke", ["train.max_steps=3", "train.batch_size=2", "train.checkpoint_every_steps=2", f"train.seed={seed}"])
+
+
+@pytest.mark.parametrize("jobs, threads, pending, expected", [
+    (2, 2, 3, (2, 1)),    # this machine: two at once, one thread each
+    (16, 16, 2, (2, 8)),  # more cores than trainings: the threads are shared out
+    (1, 2, 3, (1, 2)),    # --jobs 1: one at a time with every thread
+    (4, 1, 3, (1, 1)),    # one thread: never more processes than threads
+    (3, 8, 3, (3, 2)),    # 8 // 3 threads each, rounded down
+])
+def test_worker_layout(jobs, threads, pending, expected):
+    assert worker_layout(jobs, threads, pending) == expected
+
+
+def test_worker_layout_refuses_nonpositive_counts():
+    with pytest.raises(ValueError, match="--jobs"):
+        worker_layout(0, 2, 1)
+
+
+def test_side_by_side_runs_equal_the_same_runs_trained_alone_with_one_thread(store_dir, tmp_path):
+    jobs = [TrainingJob(f"s{seed}", _cfg(seed), store_dir, tmp_path / "together" / f"s{seed}") for seed in (0, 1)]
+    train_side_by_side(jobs, max_jobs=2, threads=2, progress=False)
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)  # what each worker ran with
+    try:
+        for seed in (0, 1):
+            train_stage(_cfg(seed), store_dir, tmp_path / "alone" / f"s{seed}", None, progress=False)
+    finally:
+        torch.set_num_threads(before)
+    for seed in (0, 1):
+        together = load_checkpoint(tmp_path / "together" / f"s{seed}" / "last.pt")
+        alone = load_checkpoint(tmp_path / "alone" / f"s{seed}" / "last.pt")
+        assert together["step"] == alone["step"] == 3
+        for key, value in alone["model"].items():
+            assert torch.equal(together["model"][key], value), key
+    seed0 = load_checkpoint(tmp_path / "together" / "s0" / "last.pt")["model"]
+    seed1 = load_checkpoint(tmp_path / "together" / "s1" / "last.pt")["model"]
+    assert any(not torch.equal(seed0[k], seed1[k]) for k in seed0)  # two runs, not one run twice
+
+
+def test_a_finished_run_is_not_trained_again(store_dir, tmp_path):
+    job = TrainingJob("s0", _cfg(0), store_dir, tmp_path / "s0")
+    train_side_by_side([job], max_jobs=2, threads=2, progress=False)
+    stamp = (tmp_path / "s0" / "summary.json").stat().st_mtime_ns
+    train_side_by_side([job, job], max_jobs=2, threads=2, progress=False)
+    assert (tmp_path / "s0" / "summary.json").stat().st_mtime_ns == stamp
+
+
+def test_a_failed_training_is_named_after_the_others_finish(store_dir, tmp_path):
+    good = TrainingJob("good", _cfg(0), store_dir, tmp_path / "good")
+    bad = TrainingJob("bad", _cfg(1), tmp_path / "no-such-world", tmp_path / "bad")
+    with pytest.raises(RuntimeError, match=r"training bad into .*bad failed"):
+        train_side_by_side([bad, good], max_jobs=2, threads=2, progress=False)
+    assert (tmp_path / "good" / "summary.json").exists()
+    assert not (tmp_path / "bad" / "summary.json").exists()
+
+
+def test_logged_step_reads_the_last_whole_record(tmp_path):
+    log = tmp_path / "log.jsonl"
+    assert _logged_step(log) == 0  # not written yet
+    log.write_text(json.dumps({"step": 10}) + "\n" + json.dumps({"step": 20}) + "\n" + '{"step": 3')  # a line being written
+    assert _logged_step(log) == 20
