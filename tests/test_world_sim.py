@@ -13,7 +13,7 @@ from causalvad.world.config import KNOBS, WorldConfig, world_preset
 from causalvad.world.expert import EGO_FRONT, simulate_expert
 from causalvad.world.frames import EgoFrame
 from causalvad.world.paths import Path
-from causalvad.world.raster import render_raster
+from causalvad.world.raster import _densify, render_raster
 from causalvad.world.roads import junction_road, straight_road
 from causalvad.world.scenario import draw_latents
 
@@ -118,6 +118,31 @@ def test_raster_hides_class_but_shows_map():
     # The motion cue: where the object was 0.5 s ago reads 0.5.
     moved = render_raster(box, box[:, :2] - [0.0, 3.0], box[:, 6], np.array([0.5]), [], 0.0, cfg, rng)
     assert moved[0, int((7.0 + 30) / 60 * 100), col] == 0.5
+
+
+def _densify_by_segment(points, spacing):
+    """The per-segment loop _densify replaced (the reference its bytes must match)."""
+    seg = np.diff(points, axis=0)
+    n = np.maximum(1, np.ceil(np.linalg.norm(seg, axis=1) / spacing).astype(int))
+    out = [points[:1]]
+    for p, d, m in zip(points[:-1], seg, n):
+        out.append(p + d * (np.arange(1, m + 1) / m)[:, None])
+    return np.concatenate(out)
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_densify_matches_the_segment_loop_byte_for_byte(dtype):
+    rng = np.random.default_rng(3)
+    for count in (1, 2, 3, 17):
+        points = rng.uniform(-30, 30, (count, 2)).astype(dtype)
+        if count > 2:
+            points[2] = points[1]  # a zero-length segment: one step, on the point itself
+        for spacing in (0.15, 1.0, 100.0):
+            dense, reference = _densify(points, spacing), _densify_by_segment(points, spacing)
+            assert dense.dtype == reference.dtype and dense.shape == reference.shape
+            assert dense.tobytes() == reference.tobytes()
+    # by hand: a 1 m segment at 0.3 m spacing is cut into ceil(1 / 0.3) = 4 steps of 0.25 m
+    assert np.array_equal(_densify(np.array([[0.0, 0.0], [1.0, 0.0]]), 0.3)[:, 0], [0.0, 0.25, 0.5, 0.75, 1.0])
 
 
 def test_camera_rig_conventions():

@@ -32,12 +32,18 @@ def _cells(xy: np.ndarray, height: int, width: int):
 
 
 def _densify(points: np.ndarray, spacing: float) -> np.ndarray:
+    """(P,2) polyline -> its first point, then every segment cut into ceil(length / spacing) equal
+    steps (at least one), each step's end point: (1 + sum of steps, 2).
+
+    One vectorised pass (the per-segment loop it replaces was the largest single cost of
+    rendering an observation); the arithmetic is the loop's, so the bytes are too."""
+    if len(points) < 2:
+        return points[:1].copy()
     seg = np.diff(points, axis=0)
-    n = np.maximum(1, np.ceil(np.linalg.norm(seg, axis=1) / spacing).astype(int))
-    out = [points[:1]]
-    for p, d, m in zip(points[:-1], seg, n):
-        out.append(p + d * (np.arange(1, m + 1) / m)[:, None])
-    return np.concatenate(out)
+    steps = np.maximum(1, np.ceil(np.linalg.norm(seg, axis=1) / spacing).astype(int))
+    owner = np.repeat(np.arange(len(seg)), steps)  # the segment of each new point
+    k = np.arange(len(owner)) - np.repeat(np.cumsum(steps) - steps, steps) + 1  # 1..steps within its segment
+    return np.concatenate([points[:1], points[:-1][owner] + seg[owner] * (k / steps[owner])[:, None]])
 
 
 def footprint_mask(box: np.ndarray, ys: np.ndarray, xs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
