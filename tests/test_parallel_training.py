@@ -79,3 +79,41 @@ def test_logged_step_reads_the_last_whole_record(tmp_path):
     assert _logged_step(log) == 0  # not written yet
     log.write_text(json.dumps({"step": 10}) + "\n" + json.dumps({"step": 20}) + "\n" + '{"step": 3')  # a line being written
     assert _logged_step(log) == 20
+
+
+def test_background_trainings_run_while_this_process_works_and_stop_ends_them(store_dir, tmp_path):
+    import multiprocessing
+
+    from causalvad.eval.parallel_training import BackgroundTrainings
+
+    done = TrainingJob("done", _cfg(0), store_dir, tmp_path / "done")
+    BackgroundTrainings([done], 1, 1, progress=False).wait()
+    assert (tmp_path / "done" / "summary.json").exists()
+
+    endless = TrainingJob("endless", run_preset("smoke", ["train.max_steps=100000", "train.batch_size=2"]), store_dir, tmp_path / "endless")
+    background = BackgroundTrainings([endless], 1, 1, progress=False)
+    background.stop()
+    for child in multiprocessing.active_children():
+        child.join(timeout=30)
+    assert not multiprocessing.active_children()
+    assert not (tmp_path / "endless" / "summary.json").exists()
+
+
+def test_causalvad_beside_runs_the_scoring_on_the_spare_thread(store_dir, tmp_path):
+    from causalvad.eval.reproduce import _causalvad_beside
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    seen = []
+    try:
+        _causalvad_beside([TrainingJob("c", _cfg(0), store_dir, tmp_path / "c")], jobs=2, threads=2,
+                          meanwhile=lambda: seen.append(torch.get_num_threads()), progress=False)
+        assert seen == [1]  # the worker has the other thread
+        assert torch.get_num_threads() == 2  # given back after
+        assert (tmp_path / "c" / "summary.json").exists()
+        with pytest.raises(ZeroDivisionError):  # a failing scoring stops the training and is raised
+            _causalvad_beside([TrainingJob("d", _cfg(1), store_dir, tmp_path / "d")], jobs=2, threads=2,
+                              meanwhile=lambda: 1 / 0, progress=False)
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)

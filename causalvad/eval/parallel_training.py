@@ -20,7 +20,6 @@ from __future__ import annotations
 import concurrent.futures
 import multiprocessing
 import sys
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -72,29 +71,50 @@ def train_side_by_side(jobs: list[TrainingJob], max_jobs: int, threads: int, pro
             _say(log, progress, f"training {job.label}")
             train_stage(job.cfg, job.world, job.run, job.dictionary, progress)
         return
-    _say(log, progress, f"training {', '.join(j.label for j in pending)}: {processes} side by side, "
-                        f"{per_job} thread{'s' if per_job > 1 else ''} each (--jobs)")
-    context = multiprocessing.get_context("spawn")
-    failures: list[tuple[TrainingJob, BaseException]] = []
-    with concurrent.futures.ProcessPoolExecutor(processes, mp_context=context) as pool:
-        futures = {pool.submit(_train_in_worker, job, per_job): job for job in pending}
-        bars = _Bars(pending, progress)
-        remaining = set(futures)
-        while remaining:
-            done, remaining = concurrent.futures.wait(remaining, timeout=POLL_SECONDS)
-            bars.update()
-            for future in done:
-                job = futures[future]
-                if future.exception() is not None:
-                    failures.append((job, future.exception()))
-                    print(f"training {job.label} ({job.run}) failed: {future.exception()}; waiting for the other "
-                          "trainings to finish (their runs are kept)", file=sys.stderr)
-                else:
-                    bars.finish(job)
-        bars.close()
-    if failures:
-        job, error = failures[0]
-        raise RuntimeError(f"training {job.label} into {job.run} failed: {error}") from error
+    BackgroundTrainings(pending, processes, per_job, progress, log).wait()
+
+
+class BackgroundTrainings:
+    """``jobs`` training in ``processes`` spawned worker processes of ``threads_each`` torch threads,
+    while this process goes on with other work; ``wait()`` shows their progress until they end."""
+
+    def __init__(self, jobs: list[TrainingJob], processes: int, threads_each: int, progress: bool, log=None):
+        self.jobs, self.progress = jobs, progress
+        _say(log, progress, f"training {', '.join(j.label for j in jobs)}: {processes} process{'es' if processes > 1 else ''}, "
+                            f"{threads_each} thread{'s' if threads_each > 1 else ''} each, beside this one (--jobs)")
+        self.pool = concurrent.futures.ProcessPoolExecutor(processes, mp_context=multiprocessing.get_context("spawn"))
+        self.futures = {self.pool.submit(_train_in_worker, job, threads_each): job for job in jobs}
+
+    def stop(self) -> None:
+        """End the trainings now (this process is failing): cancel the queued ones, terminate the
+        workers; each run resumes from its last checkpoint the next time it is trained."""
+        self.pool.shutdown(wait=False, cancel_futures=True)
+        for child in multiprocessing.active_children():
+            child.terminate()
+
+    def wait(self) -> None:
+        """Block until every training ended; raise the first failure (naming its run) after the rest finished."""
+        failures: list[tuple[TrainingJob, BaseException]] = []
+        bars = _Bars(self.jobs, self.progress)
+        remaining = set(self.futures)
+        try:
+            while remaining:
+                done, remaining = concurrent.futures.wait(remaining, timeout=POLL_SECONDS)
+                bars.update()
+                for future in done:
+                    job = self.futures[future]
+                    if future.exception() is not None:
+                        failures.append((job, future.exception()))
+                        print(f"training {job.label} ({job.run}) failed: {future.exception()}; waiting for the other "
+                              "trainings to finish (their runs are kept)", file=sys.stderr)
+                    else:
+                        bars.finish(job)
+        finally:
+            bars.close()
+            self.pool.shutdown()
+        if failures:
+            job, error = failures[0]
+            raise RuntimeError(f"training {job.label} into {job.run} failed: {error}") from error
 
 
 def _train_in_worker(job: TrainingJob, threads: int) -> str:
@@ -119,7 +139,6 @@ class _Bars:
         self.jobs = jobs
         self.bars = {job.run: tqdm(total=_planned_steps(job), desc=job.label, position=i, disable=not enabled,
                                    dynamic_ncols=True, leave=True) for i, job in enumerate(jobs)}
-        self.started = time.perf_counter()
 
     def update(self) -> None:
         for job in self.jobs:

@@ -141,13 +141,8 @@ def _vad_jobs(base_cfg, world: Path, out: Path, seeds: int) -> list[TrainingJob]
                         out / "runs" / f"vad-s{seed}") for seed in range(seeds)]
 
 
-def _vad_runs(base_cfg, world: Path, out: Path, seeds: int, progress: bool, jobs: int = 1,
-              threads: int | None = None) -> dict[str, list[tuple[int, Path]]]:
-    """{"VAD": [(seed, run)], "CausalVAD": [...]}: per seed the baseline, its dictionary and CausalVAD
-    from scratch; the CausalVAD runs of all seeds train side by side (at most ``jobs`` at once)."""
-    threads = threads or torch.get_num_threads()
-    vads = _vad_jobs(base_cfg, world, out, seeds)
-    train_side_by_side(vads, jobs, threads, progress, log=_log)
+def _causal_jobs(base_cfg, world: Path, out: Path, vads: list[TrainingJob], progress: bool) -> list[TrainingJob]:
+    """CausalVAD of every seed, from scratch; builds each seed's confounder dictionary from its trained VAD."""
     causal_jobs = []
     for seed, vad in enumerate(vads):
         _log(f"seed {seed}: building the confounder dictionary", progress)
@@ -155,17 +150,81 @@ def _vad_runs(base_cfg, world: Path, out: Path, seeds: int, progress: bool, jobs
         dictionary = _dictionary_stage(vad.run, world, out / "dictionaries" / f"k10-3-6-kmeans++-s{seed}.safetensors", dict_cfg, progress)
         causal_cfg = apply_overrides(base_cfg, [f"train.seed={seed}", "scis.mode=both", f"scis.seed={seed}"])
         causal_jobs.append(TrainingJob(f"causalvad-s{seed}", causal_cfg, world, out / "runs" / f"causalvad-s{seed}", dictionary))
-    train_side_by_side(causal_jobs, jobs, threads, progress, log=_log)
+    return causal_jobs
+
+
+def _vad_runs(base_cfg, world: Path, out: Path, seeds: int, progress: bool) -> dict[str, list[tuple[int, Path]]]:
+    """{"VAD": [(seed, run)], "CausalVAD": [...]}: per seed the baseline, its dictionary and CausalVAD from scratch."""
+    vads = _vad_jobs(base_cfg, world, out, seeds)
+    train_side_by_side(vads, 1, torch.get_num_threads(), progress, log=_log)
+    causal_jobs = _causal_jobs(base_cfg, world, out, vads, progress)
+    train_side_by_side(causal_jobs, 1, torch.get_num_threads(), progress, log=_log)
     return {"VAD": [(seed, job.run) for seed, job in enumerate(vads)],
             "CausalVAD": [(seed, job.run) for seed, job in enumerate(causal_jobs)]}
+
+
+def _planning_tables(evaluator: _Evaluator, sources: dict, runs: dict) -> dict:
+    """The open-loop tables (every METRICS file cached by the evaluator): main, scene
+    generalisation, ego status, context noise, counterfactual suites, upstream."""
+    tables: dict = {}
+    tables["main"] = {m: _planning_cell([evaluator.metrics(m, s, src, "val", save_predictions=m in runs) for s, src in srcs])
+                      for m, srcs in sources.items()}
+    tables["scene_generalization"] = {
+        m: {g: _planning_cell([evaluator.metrics(m, s, src, "val")["planning_by_command"] for s, src in srcs], block=g)
+            for g in ("ST", "LR")}
+        for m, srcs in sources.items()
+    }
+    tables["ego_status"] = {
+        m: {label: _planning_cell([evaluator.metrics(m, s, src, "val", perturb=spec) for s, src in srcs])
+            for label, spec in {"clean": None, **EGO_VELOCITY}.items()}
+        for m, srcs in sources.items()
+    }
+    tables["context_noise"] = {
+        m: {label: _planning_cell([evaluator.metrics(m, s, src, "val", noise=spec) for s, src in srcs])
+            for label, spec in {"clean": None, **CONTEXT_NOISE}.items()}
+        for m, srcs in runs.items()
+    }
+    tables["counterfactual"] = {
+        m: {split: _planning_cell([evaluator.metrics(m, s, src, split, save_predictions=m in runs) for s, src in srcs])
+            for split in ("val", *COUNTERFACTUAL_SPLITS)}
+        for m, srcs in sources.items()
+    }
+    tables["upstream"] = {m: _upstream_cell([evaluator.metrics(m, s, src, "val") for s, src in srcs]) for m, srcs in runs.items()}
+    return tables
+
+
+def _causalvad_beside(causal_jobs: list[TrainingJob], jobs: int, threads: int, meanwhile, progress: bool) -> None:
+    """Train the CausalVAD runs; with ``jobs`` > 1 and a thread to spare, in worker processes
+    while this process, on the threads left, runs ``meanwhile()`` (the pairs, the other planners'
+    tables and audits: everything that needs no CausalVAD run). Else side by side, then nothing."""
+    from causalvad.eval.parallel_training import BackgroundTrainings
+
+    pending = [job for job in causal_jobs if not (Path(job.run) / "summary.json").exists()]
+    if not pending or jobs < 2 or threads < 2:
+        train_side_by_side(causal_jobs, jobs, threads, progress, log=_log)
+        return
+    processes = min(len(pending), jobs - 1, threads - 1)
+    threads_each = max(1, (threads - 1) // processes)
+    background = BackgroundTrainings(pending, processes, threads_each, progress, log=_log)
+    torch.set_num_threads(threads - processes * threads_each)
+    try:
+        _log(f"meanwhile, on {torch.get_num_threads()} thread(s): everything that needs no CausalVAD run", progress)
+        meanwhile()
+    except BaseException:
+        background.stop()  # the runs resume from their last.pt on the next reproduce
+        raise
+    finally:
+        torch.set_num_threads(threads)
+    background.wait()
 
 
 def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=None, overrides=(), progress: bool = True,
               closed_loop: bool = False, sparse_i_stages: int = SPARSE_I_STAGES, jobs: int = 1) -> Path:
     """``sparse_i_stages``: the planning stages of the cross-paradigm table's SparseDrive-I rows (``--full`` only).
-    ``jobs``: trainings that need nothing but a world (every seed's VAD and controls; then every
-    seed's CausalVAD) run at most this many at once, torch's threads split between them
-    (eval/parallel_training.py); 1 trains one at a time with every thread."""
+    ``jobs``: trainings that need nothing but a world (every seed's VAD and controls) run at most
+    this many at once, torch's threads split between them (eval/parallel_training.py); then the
+    CausalVAD runs train in worker processes while this one scores everything else on the
+    threads left. 1: one training at a time with every thread, then the scoring."""
     from causalvad.world.config import world_preset
     from causalvad.world.generate import generate_world
 
@@ -193,9 +252,11 @@ def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=Non
     _log("the oracle world (the default world's marginals, decorrelated)", progress)
     oracle_world = controls.oracle_world_stage(world, out / "oracle_world", progress)
     control_jobs = controls.control_jobs(base_cfg, world, oracle_world, out, seeds, full)
-    train_side_by_side([*_vad_jobs(base_cfg, world, out, seeds), *(job for items in control_jobs.values() for _, job in items)],
-                       jobs, threads, progress, log=_log)
-    runs = _vad_runs(base_cfg, world, out, seeds, progress, jobs, threads)
+    vads = _vad_jobs(base_cfg, world, out, seeds)
+    train_side_by_side([*vads, *(job for items in control_jobs.values() for _, job in items)], jobs, threads, progress, log=_log)
+    causal_jobs = _causal_jobs(base_cfg, world, out, vads, progress)
+    runs = {"VAD": [(seed, job.run) for seed, job in enumerate(vads)],
+            "CausalVAD": [(seed, job.run) for seed, job in enumerate(causal_jobs)]}
     control = {method: [(seed, job.run) for seed, job in items] for method, items in control_jobs.items()}
     runs[controls.ORACLE] = control.pop(controls.ORACLE)
 
@@ -203,31 +264,16 @@ def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=Non
     for method, name in BASELINES.items():
         sources[method] = [(seed, name) for seed in range(seeds)]
 
+    def scored_without_causalvad() -> None:  # what needs no CausalVAD run: its cached files
+        others = {m: srcs for m, srcs in sources.items() if m != "CausalVAD"}
+        _planning_tables(evaluator, others, {m: r for m, r in runs.items() if m != "CausalVAD"})
+        pairs = controls.pairs_stage(world, out / "pairs", preset, progress)
+        controls.audit_stage(out, world, pairs, {m: r for m, r in {**runs, **control}.items() if m != "CausalVAD"}, seeds, progress)
+
+    _causalvad_beside(causal_jobs, jobs, threads, scored_without_causalvad, progress)
+
     _log("evaluating", progress)
-    tables: dict = {}
-    tables["main"] = {m: _planning_cell([evaluator.metrics(m, s, src, "val", save_predictions=m in runs) for s, src in srcs])
-                      for m, srcs in sources.items()}
-    tables["scene_generalization"] = {
-        m: {g: _planning_cell([evaluator.metrics(m, s, src, "val")["planning_by_command"] for s, src in srcs], block=g)
-            for g in ("ST", "LR")}
-        for m, srcs in sources.items()
-    }
-    tables["ego_status"] = {
-        m: {label: _planning_cell([evaluator.metrics(m, s, src, "val", perturb=spec) for s, src in srcs])
-            for label, spec in {"clean": None, **EGO_VELOCITY}.items()}
-        for m, srcs in sources.items()
-    }
-    tables["context_noise"] = {
-        m: {label: _planning_cell([evaluator.metrics(m, s, src, "val", noise=spec) for s, src in srcs])
-            for label, spec in {"clean": None, **CONTEXT_NOISE}.items()}
-        for m, srcs in runs.items()
-    }
-    tables["counterfactual"] = {
-        m: {split: _planning_cell([evaluator.metrics(m, s, src, split, save_predictions=m in runs) for s, src in srcs])
-            for split in ("val", *COUNTERFACTUAL_SPLITS)}
-        for m, srcs in sources.items()
-    }
-    tables["upstream"] = {m: _upstream_cell([evaluator.metrics(m, s, src, "val") for s, src in srcs]) for m, srcs in runs.items()}
+    tables = _planning_tables(evaluator, sources, runs)
     tables["cost"] = _cost_table(base_cfg, evaluator, runs)
     for method in runs:  # the paper's main table carries FPS beside L2 and collision
         tables["main"][method]["FPS"] = tables["cost"][method]["FPS"]
