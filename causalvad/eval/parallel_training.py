@@ -80,8 +80,8 @@ class BackgroundTrainings:
 
     def __init__(self, jobs: list[TrainingJob], processes: int, threads_each: int, progress: bool, log=None):
         self.jobs, self.progress = jobs, progress
-        _say(log, progress, f"training {', '.join(j.label for j in jobs)}: {processes} process{'es' if processes > 1 else ''}, "
-                            f"{threads_each} thread{'s' if threads_each > 1 else ''} each, beside this one (--jobs)")
+        _say(log, progress, f"training {', '.join(j.label for j in jobs)} in {processes} worker process{'es' if processes > 1 else ''}, "
+                            f"{threads_each} thread{'s' if threads_each > 1 else ''} each (--jobs)")
         self.pool = concurrent.futures.ProcessPoolExecutor(processes, mp_context=multiprocessing.get_context("spawn"))
         self.futures = {self.pool.submit(_train_in_worker, job, threads_each): job for job in jobs}
 
