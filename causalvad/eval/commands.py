@@ -55,7 +55,7 @@ def add_eval_commands(sub) -> None:
                    help="trainings that need only a world (every seed's VAD and oracle) run up to N at once, the "
                         "--threads split between them; then CausalVAD trains beside the scoring of every other planner "
                         "(default: --threads, so one thread each on a 2-core machine, where two 1-thread trainings make "
-                        "1.44x the samples/s of one 2-thread training); 1: one thing at a time")
+                        "1.1-1.3x the samples/s of one 2-thread training); 1: one thing at a time")
     p.add_argument("--quiet", action="store_true")
     p.add_argument("overrides", nargs="*", help="run config overrides applied to every model, e.g. train.epochs=2")
     p.set_defaults(handler=_cmd_reproduce)

@@ -1,10 +1,11 @@
 """`reproduce`'s independent trainings run side by side, one process each, the cores split between them.
 
-Why: a nano training is too small to keep two cores busy as two threads of one process. Two
-1-thread trainings side by side finished 200 steps each in 64 s on this 2-core CPU, where one
-2-thread training took 46 s for its 200: 1.44x the samples per second (benchmarks/README.md).
-So the VAD baselines and the controls of every seed (none needs another's output) train
-together, and so do the CausalVAD runs once their dictionaries exist.
+Why: a nano training is too small to keep two cores busy as two threads of one process. On
+this 2-core CPU two 1-thread trainings side by side made 1.1-1.3x the samples per second of one
+2-thread training (benchmarks/README.md), and the demo's VAD and oracle trained together in
+17.6 min where one after the other took about 20.6. So the VAD baselines and the controls of
+every seed (none needs another's output) train together, and the CausalVAD runs train beside
+the scoring of everything else (eval/reproduce.py).
 
 This is not distributed training (that is ``torchrun``, engine/distributed.py): each process
 trains a whole, separate run with its own seed, exactly as ``causalvad train`` would, and writes
