@@ -10,6 +10,10 @@ Stages (each skipped when its output is already complete, so an interrupted run 
   cross        (--full) SparseDrive and SparseDrive-I, each without and with SCIS, beside VAD and
                CausalVAD: OUT/cross_paradigm.md and .json (causalvad/eval/cross_paradigm.py)
   report       OUT/report.md, OUT/tables.json, OUT/figures/*.png
+
+The audit's stages (oracle world, oracle runs, pairs, audits) are in eval/controls.py. With
+``jobs`` > 1 every seed's VAD and controls train side by side, and CausalVAD trains in a worker
+process while this one scores everything that needs no CausalVAD run (eval/parallel_training.py).
 """
 
 from __future__ import annotations
