@@ -49,6 +49,11 @@ def train_stage(cfg, world: Path, run: Path, dictionary: Path | None, progress: 
     return run
 
 
+def unfinished(jobs: list[TrainingJob]) -> list[TrainingJob]:
+    """The jobs whose run has no ``summary.json`` yet (``train_stage`` would train them)."""
+    return [job for job in jobs if not (Path(job.run) / "summary.json").exists()]
+
+
 def worker_layout(jobs: int, threads: int, pending: int) -> tuple[int, int]:
     """(processes, threads each) for ``pending`` trainings with at most ``jobs`` at once on ``threads`` threads."""
     if jobs < 1 or threads < 1:
@@ -63,7 +68,7 @@ def train_side_by_side(jobs: list[TrainingJob], max_jobs: int, threads: int, pro
     One job (or ``max_jobs`` 1) trains in this process with every thread. Otherwise the first
     failure is reported at once, the other trainings are let finish (their runs are kept), and
     the failure is raised after them, naming its run."""
-    pending = [job for job in jobs if not (Path(job.run) / "summary.json").exists()]
+    pending = unfinished(jobs)
     if not pending:
         return
     processes, per_job = worker_layout(max_jobs, threads, len(pending))

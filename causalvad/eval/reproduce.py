@@ -29,7 +29,7 @@ from causalvad.atomic import atomic_write_text
 from causalvad.config import apply_overrides, run_preset
 from causalvad.eval.controls import stage_log as _log
 from causalvad.eval.cross_paradigm import SPARSE_I_STAGES, VAD_METHODS, cross_paradigm_stage
-from causalvad.eval.parallel_training import TrainingJob, train_side_by_side
+from causalvad.eval.parallel_training import BackgroundTrainings, TrainingJob, train_side_by_side, unfinished, worker_layout
 from causalvad.eval.parallel_training import train_stage as _train_stage
 from causalvad.eval.seed_stats import mean_std as _mean_std
 from causalvad.eval.seed_stats import planning_cell as _planning_cell
@@ -139,6 +139,11 @@ class _Evaluator:
         return result
 
 
+def _seed_runs(jobs: list[TrainingJob]) -> list[tuple[int, Path]]:
+    """[(seed, run folder)] of one method's jobs, listed seed 0, 1, ..."""
+    return [(seed, job.run) for seed, job in enumerate(jobs)]
+
+
 def _vad_jobs(base_cfg, world: Path, out: Path, seeds: int) -> list[TrainingJob]:
     """The VAD baseline of every seed (scis none): it needs nothing but the world."""
     return [TrainingJob(f"vad-s{seed}", apply_overrides(base_cfg, [f"train.seed={seed}", "scis.mode=none"]), world,
@@ -163,8 +168,7 @@ def _vad_runs(base_cfg, world: Path, out: Path, seeds: int, progress: bool) -> d
     train_side_by_side(vads, 1, torch.get_num_threads(), progress, log=_log)
     causal_jobs = _causal_jobs(base_cfg, world, out, vads, progress)
     train_side_by_side(causal_jobs, 1, torch.get_num_threads(), progress, log=_log)
-    return {"VAD": [(seed, job.run) for seed, job in enumerate(vads)],
-            "CausalVAD": [(seed, job.run) for seed, job in enumerate(causal_jobs)]}
+    return {"VAD": _seed_runs(vads), "CausalVAD": _seed_runs(causal_jobs)}
 
 
 def _planning_tables(evaluator: _Evaluator, sources: dict, runs: dict) -> dict:
@@ -201,14 +205,11 @@ def _causalvad_beside(causal_jobs: list[TrainingJob], jobs: int, threads: int, m
     """Train the CausalVAD runs; with ``jobs`` > 1 and a thread to spare, in worker processes
     while this process, on the threads left, runs ``meanwhile()`` (the pairs, the other planners'
     tables and audits: everything that needs no CausalVAD run). Else side by side, then nothing."""
-    from causalvad.eval.parallel_training import BackgroundTrainings
-
-    pending = [job for job in causal_jobs if not (Path(job.run) / "summary.json").exists()]
+    pending = unfinished(causal_jobs)
     if not pending or jobs < 2 or threads < 2:
         train_side_by_side(causal_jobs, jobs, threads, progress, log=_log)
         return
-    processes = min(len(pending), jobs - 1, threads - 1)
-    threads_each = max(1, (threads - 1) // processes)
+    processes, threads_each = worker_layout(jobs - 1, threads - 1, len(pending))  # one job and one thread kept here
     background = BackgroundTrainings(pending, processes, threads_each, progress, log=_log)
     torch.set_num_threads(threads - processes * threads_each)
     try:
@@ -259,8 +260,7 @@ def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=Non
     vads = _vad_jobs(base_cfg, world, out, seeds)
     train_side_by_side([*vads, *(job for items in control_jobs.values() for _, job in items)], jobs, threads, progress, log=_log)
     causal_jobs = _causal_jobs(base_cfg, world, out, vads, progress)
-    runs = {"VAD": [(seed, job.run) for seed, job in enumerate(vads)],
-            "CausalVAD": [(seed, job.run) for seed, job in enumerate(causal_jobs)]}
+    runs = {"VAD": _seed_runs(vads), "CausalVAD": _seed_runs(causal_jobs)}
     control = {method: [(seed, job.run) for seed, job in items] for method, items in control_jobs.items()}
     runs[controls.ORACLE] = control.pop(controls.ORACLE)
 
