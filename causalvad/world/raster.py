@@ -35,8 +35,8 @@ def _densify(points: np.ndarray, spacing: float) -> np.ndarray:
     """(P,2) polyline -> its first point, then every segment cut into ceil(length / spacing) equal
     steps (at least one), each step's end point: (1 + sum of steps, 2).
 
-    One vectorised pass (the per-segment loop it replaces was the largest single cost of
-    rendering an observation); the arithmetic is the loop's, so the bytes are too."""
+    One vectorised pass instead of a Python loop per segment (it runs for every map piece of
+    every rendered frame); the arithmetic is the loop's, so the bytes are too."""
     if len(points) < 2:
         return points[:1].copy()
     seg = np.diff(points, axis=0)
