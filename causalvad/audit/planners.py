@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from causalvad.data.store import frame_count
 from causalvad.eval.evaluate import BASELINES
 
 EXPERT = "expert"
@@ -46,7 +47,7 @@ class Planner:
             return model_predictions(self.model, store, limit=limit, perturb=perturb, progress=progress)
         if self.kind == "baseline":
             return baseline_predictions(self.spec, self.data_dir, store, limit=limit, perturb=perturb, seed=self.seed)
-        n = min(len(store), limit) if limit > 0 else len(store)
+        n = frame_count(store, limit)
         samples = [store[i] for i in range(n)]
         # the expert does not read its inputs: a perturbed input leaves its plan as it is
         return {"token": np.array([s.token for s in samples], dtype=np.str_),

@@ -39,6 +39,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from causalvad.data.store import frame_count
+
 SITE_OF = {"agents": "agents_before_planning", "map": "map_before_planning"}
 RELIANCE_KINDS = ("agents_swap", "agents_zero", "map_swap", "map_zero", "ego_velocity_zero")
 
@@ -206,16 +208,12 @@ def wrapped_sites(model, wrappers: dict):
             sites.set(name, module)
 
 
-def _frames_run(store, limit: int) -> int:
-    return min(len(store), limit) if limit > 0 else len(store)
-
-
 def record_site_inputs(model, store, limit: int = 0, progress: bool = False) -> tuple[dict, dict]:
     """(clean predictions of ``engine.inference.predict``, {input: (F, C, N, D) queries entering
     its site: store frames, the C calls of a forward in order})."""
     from causalvad.engine.inference import predict
 
-    n = _frames_run(store, limit)
+    n = frame_count(store, limit)
     frames = forward_frames(model, store, n)
     clock, plans = ForwardClock(), []
     with counting_forwards(model, clock, plans), \
@@ -235,7 +233,7 @@ def plans_with_site_inputs(model, store, target: str, bank: torch.Tensor | None,
 
     if target not in SITE_OF:
         raise ValueError(f"reliance: target {target!r} is unknown; expected one of {tuple(SITE_OF)}")
-    n = _frames_run(store, limit)
+    n = frame_count(store, limit)
     if bank is not None and (len(bank) != n or bank.ndim < 3 or order is None or len(order) != n):
         raise ValueError(f"reliance: {len(bank)} recorded frames (bank {tuple(bank.shape)}, expected (F, C, N, D)) and a "
                          f"permutation of {None if order is None else len(order)} for {n} frames")

@@ -171,14 +171,14 @@ def collect_arrays(planner, data_dir, pairs_dir=None, splits=None, by=(), limit:
     from tqdm import tqdm
 
     from causalvad.audit.pair_store import list_interventions
-    from causalvad.data.store import open_store
+    from causalvad.data.store import frame_count, open_store
 
     splits = audit_splits(data_dir, splits)
     interventions = list_interventions(pairs_dir) if pairs_dir is not None else []
     arrays, notes = {}, {}
     for split in tqdm(splits, desc=f"audit {planner.spec} splits", disable=not progress):
         store = open_store(data_dir, split)
-        n = min(len(store), limit) if limit > 0 else len(store)
+        n = frame_count(store, limit)
         samples = [store[i] for i in range(n)]
         plans = None
         if split == cfg.reliance_split:

@@ -5,13 +5,13 @@ from __future__ import annotations
 from torch.utils.data import DataLoader, Dataset, DistributedSampler
 
 from causalvad.data.batch import Batch, collate
-from causalvad.data.store import Store, open_store
+from causalvad.data.store import Store, frame_count, open_store
 
 
 class StoreDataset(Dataset):
     def __init__(self, store: Store, limit: int = 0):
         self.store = store
-        self.length = min(len(store), limit) if limit > 0 else len(store)
+        self.length = frame_count(store, limit)
 
     def __len__(self) -> int:
         return self.length
@@ -36,7 +36,7 @@ def train_loader(store: Store, batch_size: int, seed: int, rank: int = 0, world_
 def sequential_batches(store: Store, batch_size: int, limit: int = 0):
     """Batches in store order with ``scene_start`` set, for inference (temporal models)."""
     starts = store.scene_starts()
-    n = min(len(store), limit) if limit > 0 else len(store)
+    n = frame_count(store, limit)
     for begin in range(0, n, batch_size):
         end = min(n, begin + batch_size)
         yield collate([store[i] for i in range(begin, end)], scene_start=starts[begin:end].tolist())

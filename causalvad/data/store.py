@@ -368,6 +368,11 @@ class Store(Sequence):
         return np.concatenate([[True], scenes[1:] != scenes[:-1]]).astype(bool) if len(scenes) else np.zeros(0, bool)
 
 
+def frame_count(store, limit: int = 0) -> int:
+    """How many frames a command over ``store`` covers: its first ``limit`` (0: all of them)."""
+    return min(len(store), limit) if limit > 0 else len(store)
+
+
 def open_store(root, split: str, verify: bool = True) -> Store:
     """Open a split. A split converted from nuScenes with lazy images (an ``images.json`` beside
     its manifest) reads its camera JPEGs on access instead of from the shards."""

@@ -20,6 +20,7 @@ import torch
 from causalvad.atomic import atomic_path
 from causalvad.config import RunConfig, from_dict, run_preset
 from causalvad.data.dataset import sequential_batches
+from causalvad.data.store import frame_count
 from causalvad.engine.build import build_model
 from causalvad.engine.checkpoint import (
     CheckpointError,
@@ -104,7 +105,7 @@ def predict(model, store, batch_size: int = 8, limit: int = 0, progress: bool = 
 
     temporal = _uses_previous_bev(model)
     device = next(model.parameters()).device
-    n = min(len(store), limit) if limit > 0 else len(store)
+    n = frame_count(store, limit)
     out: dict[str, list] = {}
     order: list[np.ndarray] = []
     lane_bev = None  # (lanes, ...) each lane's last BEV (a temporal model)

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from causalvad.data.dataset import sequential_batches
-from causalvad.data.store import open_store
+from causalvad.data.store import frame_count, open_store
 
 BASELINES = ("constant-velocity", "ego-mlp")
 
@@ -126,7 +126,7 @@ def align(predictions: dict, store, limit: int = 0, allow_partial: bool = True,
     and appear once; unless ``allow_partial``, every frame of the split (its first ``limit``)
     must be predicted. The split's tokens come from its shards' token arrays where the store can
     read them alone (``Store.tokens``); only the predicted samples are decoded."""
-    n = min(len(store), limit) if limit > 0 else len(store)
+    n = frame_count(store, limit)
     stored = store.tokens()[:n] if callable(getattr(store, "tokens", None)) else [store[i].token for i in range(n)]
     index = {str(t): i for i, t in enumerate(stored)}
     tokens = [str(t) for t in predictions["token"]]
@@ -222,7 +222,7 @@ def evaluate(data_dir, split: str, checkpoint=None, predictions_path=None, proto
                           source=f"predictions file {predictions_path}" if predictions_path is not None else source)
     result = score(predictions, samples, protocol=protocol, collision=collision, group_by=tuple(group_by))
     result.update({"split": split, "source": source, "checkpoint": scored, "perturb": perturb, "context_noise": context_noise})
-    expected = min(len(store), limit) if limit > 0 else len(store)
+    expected = frame_count(store, limit)
     result["coverage"] = {"frames_predicted": len(samples), "frames_in_split": len(store), "frames_expected": expected,
                           "fraction": len(samples) / max(1, expected), "partial": len(samples) < expected}
     return result
