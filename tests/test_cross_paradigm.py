@@ -99,6 +99,7 @@ OVERRIDES = ["train.threads=1"]
 def stage_run(tmp_path_factory):
     from causalvad.config import run_preset
     from causalvad.eval import reproduce
+    from causalvad.eval.parallel_training import train_side_by_side
     from causalvad.world.config import world_preset
     from causalvad.world.generate import generate_world
 
@@ -109,7 +110,9 @@ def stage_run(tmp_path_factory):
 
     def run():
         evaluator = reproduce._Evaluator(out, world, progress=False)
-        return cross_paradigm_stage("smoke", OVERRIDES, world, out, evaluator, vad_runs, 1, reproduce._train_stage,
+        # two trainings at a time, as reproduce --jobs 2 does: the baselines, then the SCIS models
+        train_jobs = lambda jobs: train_side_by_side(jobs, 2, 2, progress=False)  # noqa: E731
+        return cross_paradigm_stage("smoke", OVERRIDES, world, out, evaluator, vad_runs, 1, train_jobs,
                                     reproduce._dictionary_stage, plan_stages=2, progress=False)
 
     cells, runs = run()

@@ -6,7 +6,8 @@ then the audit's event metrics on val (balanced event score, brake recall, false
 key-frame L2: ``causalvad.audit.events``); each cell mean ± std over the seeds.
 
 The VAD rows are reproduce's own VAD and CausalVAD runs and metrics (nothing is retrained).
-The SparseDrive rows go through reproduce's machinery, passed in as ``train_stage``,
+The SparseDrive rows go through reproduce's machinery, passed in as ``train_jobs`` (its
+side-by-side trainer: every baseline at once, then every SCIS model, up to ``--jobs`` at a time),
 ``dictionary_stage`` and ``evaluator`` (so every stage is skipped when its output is complete and
 an interrupted run resumes), per seed and per family (SparseDrive: ``model.sparse.plan_stages=1``;
 SparseDrive-I: ``plan_stages`` = ``SPARSE_I_STAGES``, 3 unless ``reproduce(sparse_i_stages=N)``):
@@ -35,6 +36,7 @@ from pathlib import Path
 from causalvad.atomic import atomic_write_text
 from causalvad.config import PRESETS, ConfigError, apply_overrides, run_preset
 from causalvad.eval.controls import stage_log
+from causalvad.eval.parallel_training import TrainingJob
 from causalvad.eval.seed_stats import HORIZONS, mean_std, planning_cell, split_std
 
 ROWS = ("VAD", "VAD + SCIS", "SparseDrive", "SparseDrive + SCIS", "SparseDrive-I", "SparseDrive-I + SCIS")
@@ -62,30 +64,37 @@ def sparse_methods(plan_stages: int) -> dict[str, str]:
 
 
 def train_sparse_family(preset: str, overrides, world: Path, out: Path, seeds: int, plan_stages: int,
-                        train_stage, dictionary_stage, progress: bool) -> dict[str, list[tuple[int, Path]]]:
+                        train_jobs, dictionary_stage, progress: bool) -> dict[str, list[tuple[int, Path]]]:
     """{row: [(seed, run folder)]} for the four SparseDrive rows: per seed and family, the baseline,
-    its dictionary and the SCIS model trained from scratch (reproduce's VAD loop, on sparse-{size})."""
+    its dictionary and the SCIS model trained from scratch (reproduce's VAD loop, on sparse-{size}).
+
+    ``train_jobs([TrainingJob])`` trains a list of independent runs (reproduce's, side by side
+    under ``--jobs``): first every baseline, then every SCIS model once the dictionaries exist."""
     methods = sparse_methods(plan_stages)
     families = (("SparseDrive", 1), ("SparseDrive-I", plan_stages))
-    runs: dict[str, list] = {row: [] for row in methods}
     name = sparse_preset(preset)
-    for seed in range(seeds):
-        for row, stages in families:
-            base = run_preset(name, [*overrides, f"model.sparse.plan_stages={stages}"])
-            prefix = methods[row]
-            stage_log(f"seed {seed}: training {row} ({name}, plan_stages={stages})", progress)
-            cfg = apply_overrides(base, [f"train.seed={seed}", "scis.mode=none"])
-            baseline = train_stage(cfg, world, out / "runs" / f"{prefix}-s{seed}", None, progress)
-            stage_log(f"seed {seed}: building {row}'s confounder dictionary", progress)
-            dict_cfg = apply_overrides(base, [f"scis.seed={seed}"])
-            tag = f"k{'-'.join(map(str, dict_cfg.scis.k))}-{dict_cfg.scis.algorithm}"
-            dictionary = dictionary_stage(baseline, world, out / "dictionaries" / f"{prefix}-{tag}-s{seed}.safetensors",
-                                          dict_cfg, progress)
-            stage_log(f"seed {seed}: training {row} + SCIS from scratch", progress)
-            causal_cfg = apply_overrides(base, [f"train.seed={seed}", "scis.mode=both", f"scis.seed={seed}"])
-            causal = train_stage(causal_cfg, world, out / "runs" / f"{methods[row + ' + SCIS']}-s{seed}", dictionary, progress)
-            runs[row].append((seed, baseline))
-            runs[row + " + SCIS"].append((seed, causal))
+    bases = {row: run_preset(name, [*overrides, f"model.sparse.plan_stages={stages}"]) for row, stages in families}
+    baselines = {(seed, row): TrainingJob(f"{methods[row]}-s{seed}", apply_overrides(bases[row], [f"train.seed={seed}", "scis.mode=none"]),
+                                          world, out / "runs" / f"{methods[row]}-s{seed}")
+                 for seed in range(seeds) for row, _ in families}
+    stage_log(f"training the SparseDrive baselines ({name}, plan_stages 1 and {plan_stages})", progress)
+    train_jobs(list(baselines.values()))
+    causal = {}
+    for (seed, row), baseline in baselines.items():
+        stage_log(f"seed {seed}: building {row}'s confounder dictionary", progress)
+        dict_cfg = apply_overrides(bases[row], [f"scis.seed={seed}"])
+        tag = f"k{'-'.join(map(str, dict_cfg.scis.k))}-{dict_cfg.scis.algorithm}"
+        dictionary = dictionary_stage(baseline.run, world, out / "dictionaries" / f"{methods[row]}-{tag}-s{seed}.safetensors",
+                                      dict_cfg, progress)
+        scis_name = f"{methods[row + ' + SCIS']}-s{seed}"
+        causal_cfg = apply_overrides(bases[row], [f"train.seed={seed}", "scis.mode=both", f"scis.seed={seed}"])
+        causal[(seed, row)] = TrainingJob(scis_name, causal_cfg, world, out / "runs" / scis_name, dictionary)
+    stage_log("training SparseDrive + SCIS and SparseDrive-I + SCIS from scratch", progress)
+    train_jobs(list(causal.values()))
+    runs: dict[str, list] = {row: [] for row in methods}
+    for (seed, row), baseline in baselines.items():  # seed-major, so each row lists seed 0, 1, ...
+        runs[row].append((seed, baseline.run))
+        runs[row + " + SCIS"].append((seed, causal[(seed, row)].run))
     return runs
 
 
@@ -177,17 +186,17 @@ def write_cross_paradigm(out: Path, cells: dict, meta: dict) -> Path:
 
 
 def cross_paradigm_stage(preset: str, overrides, world: Path, out: Path, evaluator, vad_runs: dict, seeds: int,
-                         train_stage, dictionary_stage, events: bool = True, plan_stages: int = SPARSE_I_STAGES,
+                         train_jobs, dictionary_stage, events: bool = True, plan_stages: int = SPARSE_I_STAGES,
                          progress: bool = True) -> tuple[dict, dict]:
     """Train (or reuse) the SparseDrive rows, score all six rows and write the table.
 
     ``vad_runs``: reproduce's {"VAD": [(seed, run)], "CausalVAD": [...]}; ``evaluator``: its
-    ``_Evaluator``; ``events`` False: no event columns (no audit).
+    ``_Evaluator``; ``train_jobs``: see ``train_sparse_family``; ``events`` False: no event columns (no audit).
     Returns ({row: cell of (mean, std)}, {row: [(seed, run)]})."""
     out = Path(out)
     methods = {**VAD_METHODS, **sparse_methods(plan_stages)}
     runs = {row: list(vad_runs[VAD_METHODS[row]]) for row in VAD_METHODS}
-    runs.update(train_sparse_family(preset, overrides, world, out, seeds, plan_stages, train_stage, dictionary_stage, progress))
+    runs.update(train_sparse_family(preset, overrides, world, out, seeds, plan_stages, train_jobs, dictionary_stage, progress))
     stage_log("cross-paradigm: evaluating the six planners on val", progress)
     planning = {row: [evaluator.metrics(methods[row], s, run, "val") for s, run in runs[row]] for row in ROWS}
     per_seed = None

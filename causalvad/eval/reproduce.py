@@ -13,7 +13,8 @@ Stages (each skipped when its output is already complete, so an interrupted run 
 
 The audit's stages (oracle world, oracle runs, pairs, audits) are in eval/controls.py. With
 ``jobs`` > 1 every seed's VAD and controls train side by side, and CausalVAD trains in a worker
-process while this one scores everything that needs no CausalVAD run (eval/parallel_training.py).
+process while this one scores everything that needs no CausalVAD run (eval/parallel_training.py);
+``--full``'s ablation models, SparseDrive baselines and SparseDrive + SCIS models each train side by side.
 """
 
 from __future__ import annotations
@@ -30,7 +31,6 @@ from causalvad.config import apply_overrides, run_preset
 from causalvad.eval.controls import stage_log as _log
 from causalvad.eval.cross_paradigm import SPARSE_I_STAGES, VAD_METHODS, cross_paradigm_stage
 from causalvad.eval.parallel_training import BackgroundTrainings, TrainingJob, train_side_by_side, unfinished, worker_layout
-from causalvad.eval.parallel_training import train_stage as _train_stage
 from causalvad.eval.seed_stats import mean_std as _mean_std
 from causalvad.eval.seed_stats import planning_cell as _planning_cell
 from causalvad.eval.seed_stats import split_std as _split_std
@@ -249,6 +249,9 @@ def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=Non
     evaluator = _Evaluator(out, world, progress)
     threads = torch.get_num_threads()
 
+    def train_jobs(independent: list[TrainingJob]) -> None:  # up to `jobs` at once, the threads split between them
+        train_side_by_side(independent, jobs, threads, progress, log=_log)
+
     # The audit's controls: the oracle (VAD on the decorrelated world) for every seed, the
     # heuristic de-confounders with --full; all scored on the default world like VAD. They and
     # the VAD baselines need nothing but their worlds, so they train side by side.
@@ -258,7 +261,7 @@ def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=Non
     oracle_world = controls.oracle_world_stage(world, out / "oracle_world", progress)
     control_jobs = controls.control_jobs(base_cfg, world, oracle_world, out, seeds, full)
     vads = _vad_jobs(base_cfg, world, out, seeds)
-    train_side_by_side([*vads, *(job for items in control_jobs.values() for _, job in items)], jobs, threads, progress, log=_log)
+    train_jobs([*vads, *(job for items in control_jobs.values() for _, job in items)])
     causal_jobs = _causal_jobs(base_cfg, world, out, vads, progress)
     runs = {"VAD": _seed_runs(vads), "CausalVAD": _seed_runs(causal_jobs)}
     control = {method: [(seed, job.run) for seed, job in items] for method, items in control_jobs.items()}
@@ -283,7 +286,7 @@ def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=Non
         tables["main"][method]["FPS"] = tables["cost"][method]["FPS"]
     if full:
         _log("ablations (--full)", progress)
-        tables.update(_ablations(base_cfg, world, out, evaluator, runs, seeds, progress))
+        tables.update(_ablations(base_cfg, world, out, evaluator, runs, seeds, train_jobs, progress))
 
     _log("the causal audit: paired interventions, event metrics, reliance", progress)
     extra = _audit_tables(out, world, oracle_world, preset, {**runs, **control}, seeds, progress)
@@ -291,7 +294,7 @@ def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=Non
     if full:  # the cross-paradigm table (issue 14): SparseDrive and SparseDrive-I, each + SCIS, beside VAD and CausalVAD
         _log(f"cross-paradigm (--full): SparseDrive and SparseDrive-I ({sparse_i_stages} stages), each + SCIS", progress)
         tables["cross_paradigm"], cross_runs = cross_paradigm_stage(
-            preset, overrides, world, out, evaluator, runs, seeds, _train_stage, _dictionary_stage,
+            preset, overrides, world, out, evaluator, runs, seeds, train_jobs, _dictionary_stage,
             plan_stages=sparse_i_stages, progress=progress)
         cross_runs = {row: r for row, r in cross_runs.items() if row not in VAD_METHODS}  # the new runs only
     specs = {m: [(s, str(src)) for s, src in srcs] for m, srcs in sources.items()}  # what drive --checkpoint takes
@@ -391,29 +394,32 @@ def _cost_table(cfg, evaluator: _Evaluator, runs: dict) -> dict:
     return cost
 
 
-def _ablations(base_cfg, world: Path, out: Path, evaluator: _Evaluator, runs: dict, seeds: int, progress: bool) -> dict:
-    """PDM/IDM, dictionary sizes and clustering algorithms; each a CausalVAD trained from scratch."""
-    result = {"ablation_modules": {}, "ablation_dictionary_size": {}, "ablation_clustering": {}}
-
-    def variant(mode: str, k: tuple, algorithm: str) -> list[dict]:
+def _ablations(base_cfg, world: Path, out: Path, evaluator: _Evaluator, runs: dict, seeds: int, train_jobs,
+               progress: bool) -> dict:
+    """PDM/IDM, dictionary sizes and clustering algorithms; each a CausalVAD trained from scratch
+    (all of them through ``train_jobs``, side by side under ``--jobs``, once their dictionaries exist)."""
+    variants = {("ablation_modules", label): (mode, *DEFAULT_DICTIONARY) for label, mode in ABLATION_MODES.items()}
+    variants.update({("ablation_dictionary_size", f"({k[0]},{k[1]},{k[2]})"): ("both", k, DEFAULT_DICTIONARY[1])
+                     for k in ABLATION_SIZES})
+    variants.update({("ablation_clustering", algorithm): ("both", DEFAULT_DICTIONARY[0], algorithm)
+                     for algorithm in ABLATION_ALGORITHMS})
+    trained: dict = {}  # (mode, k, algorithm) -> (name, [(seed, run)]); the default variant is CausalVAD itself
+    jobs: list[TrainingJob] = []
+    for mode, k, algorithm in dict.fromkeys(variants.values()):
         if (mode, tuple(k), algorithm) == ("both", *DEFAULT_DICTIONARY):
-            return [evaluator.metrics("CausalVAD", s, run, "val") for s, run in runs["CausalVAD"]]
-        cells = []
+            continue
+        tag = f"k{'-'.join(map(str, k))}-{algorithm}"
+        name, items = trained.setdefault((mode, tuple(k), algorithm), (f"ablation-{mode}-{tag}", []))
         for seed, vad in runs["VAD"]:
-            tag = f"k{'-'.join(map(str, k))}-{algorithm}"
             cfg = apply_overrides(base_cfg, [f"scis.k=[{','.join(map(str, k))}]", f"scis.algorithm={algorithm}",
                                              f"scis.seed={seed}", f"scis.mode={mode}", f"train.seed={seed}"])
             dictionary = _dictionary_stage(vad, world, out / "dictionaries" / f"{tag}-s{seed}.safetensors", cfg, progress)
-            name = f"ablation-{mode}-{tag}"
-            _log(f"seed {seed}: training {name}", progress)
-            run = _train_stage(cfg, world, out / "runs" / f"{name}-s{seed}", dictionary, progress)
-            cells.append(evaluator.metrics(name, seed, run, "val"))
-        return cells
+            jobs.append(TrainingJob(f"{name}-s{seed}", cfg, world, out / "runs" / f"{name}-s{seed}", dictionary))
+            items.append((seed, jobs[-1].run))
+    train_jobs(jobs)
 
-    for label, mode in ABLATION_MODES.items():
-        result["ablation_modules"][label] = _planning_cell(variant(mode, DEFAULT_DICTIONARY[0], DEFAULT_DICTIONARY[1]))
-    for k in ABLATION_SIZES:
-        result["ablation_dictionary_size"][f"({k[0]},{k[1]},{k[2]})"] = _planning_cell(variant("both", k, DEFAULT_DICTIONARY[1]))
-    for algorithm in ABLATION_ALGORITHMS:
-        result["ablation_clustering"][algorithm] = _planning_cell(variant("both", DEFAULT_DICTIONARY[0], algorithm))
+    result = {"ablation_modules": {}, "ablation_dictionary_size": {}, "ablation_clustering": {}}
+    for (table, label), (mode, k, algorithm) in variants.items():
+        name, items = trained.get((mode, tuple(k), algorithm), ("CausalVAD", runs["CausalVAD"]))
+        result[table][label] = _planning_cell([evaluator.metrics(name, s, run, "val") for s, run in items])
     return result
