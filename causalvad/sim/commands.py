@@ -1,4 +1,4 @@
-"""`causalvad drive`: argument parsing and the printed summary."""
+"""`causalvad drive`: argument parsing (the world's closed loop, or highway-env with --sim)."""
 
 from __future__ import annotations
 
@@ -47,25 +47,6 @@ def add_sim_commands(sub) -> None:
     p.set_defaults(handler=_cmd_drive)
 
 
-def format_drive(result: dict) -> str:
-    d, p = result["driving"], result["pdms"]
-    lines = [f"closed loop: {result['planner']} on {result['split']} ({d['num_routes']} routes, "
-             f"{'reactive' if result['reactive'] else 'non-reactive'}, perturb {result['perturb']})",
-             f"  DS {d['driving_score']:.2f}  RC {d['route_completion']:.3f}  SR {d['success_rate']:.3f}  "
-             f"infractions/route " + ", ".join(f"{k} {v:.2f}" for k, v in d["infractions_per_route"].items() if v)]
-    if p.get("num_frames"):
-        lines.append(f"  PDMS {p['pdms']:.4f}  NC {p['nc']:.3f}  DAC {p['dac']:.3f}  TTC {p['ttc']:.3f}  EP {p['ep']:.3f}  "
-                     f"C {p['comfort']:.3f}  ({p['num_frames']} frames)")
-    abilities = {k: v for k, v in d.get("abilities", {}).items() if v["num_routes"]}
-    if abilities:
-        lines.append("  ability success: " + ", ".join(f"{k} {v['success_rate']:.2f} ({v['num_routes']})" for k, v in abilities.items()))
-    if "inertia" in result:
-        i = result["inertia"]
-        lines.append(f"  inertia: started within 3 s {i['start_rate']:.2f} of {i['num_routes']} routes, "
-                     f"mean time to start {i['mean_time_to_start_s']}")
-    return "\n".join(lines)
-
-
 def _cmd_drive(args) -> int:
     from pathlib import Path
 
@@ -74,7 +55,7 @@ def _cmd_drive(args) -> int:
 
         return cmd_drive_highway(args)
     from causalvad.eval.evaluate import parse_perturb
-    from causalvad.sim.drive import run_drive, write_drive_json
+    from causalvad.sim.drive import format_drive, run_drive, write_drive_json
     from causalvad.world.pairs_store import read_world_config
 
     if not str(args.out).endswith(".json"):

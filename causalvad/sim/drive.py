@@ -139,3 +139,23 @@ def write_drive_json(path, result: dict) -> None:
     from causalvad.atomic import atomic_write_text
 
     atomic_write_text(path, json.dumps(result, indent=1, sort_keys=True) + "\n")
+
+
+def format_drive(result: dict) -> str:
+    """The printed summary of one DRIVE.json (the world's closed loop or highway-env's)."""
+    d, p = result["driving"], result["pdms"]
+    lines = [f"closed loop: {result['planner']} on {result['split']} ({d['num_routes']} routes, "
+             f"{'reactive' if result['reactive'] else 'non-reactive'}, perturb {result['perturb']})",
+             f"  DS {d['driving_score']:.2f}  RC {d['route_completion']:.3f}  SR {d['success_rate']:.3f}  "
+             f"infractions/route " + ", ".join(f"{k} {v:.2f}" for k, v in d["infractions_per_route"].items() if v)]
+    if p.get("num_frames"):
+        lines.append(f"  PDMS {p['pdms']:.4f}  NC {p['nc']:.3f}  DAC {p['dac']:.3f}  TTC {p['ttc']:.3f}  EP {p['ep']:.3f}  "
+                     f"C {p['comfort']:.3f}  ({p['num_frames']} frames)")
+    abilities = {k: v for k, v in d.get("abilities", {}).items() if v["num_routes"]}
+    if abilities:
+        lines.append("  ability success: " + ", ".join(f"{k} {v['success_rate']:.2f} ({v['num_routes']})" for k, v in abilities.items()))
+    if "inertia" in result:
+        i = result["inertia"]
+        lines.append(f"  inertia: started within 3 s {i['start_rate']:.2f} of {i['num_routes']} routes, "
+                     f"mean time to start {i['mean_time_to_start_s']}")
+    return "\n".join(lines)

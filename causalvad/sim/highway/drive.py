@@ -114,8 +114,7 @@ def format_highway(result: dict) -> str:
 def cmd_drive_highway(args) -> int:
     """The `drive --sim highway:ENV` branch of ``sim.commands``."""
     from causalvad.eval.evaluate import parse_perturb
-    from causalvad.sim.commands import format_drive
-    from causalvad.sim.drive import write_drive_json
+    from causalvad.sim.drive import format_drive, write_drive_json
     from causalvad.world.pairs_store import read_world_config
 
     if not str(args.out).endswith(".json"):
