@@ -17,7 +17,7 @@ from causalvad.data.store import StoreError, _pack, open_store
 from causalvad.world.config import WorldConfig, world_preset
 from causalvad.world.generate import _meta_config, generate_shard, generate_world
 from causalvad.world.oracle import FAMILIES, decorrelated_latents, latent_rates
-from causalvad.world.scenario import draw_latents
+from causalvad.world.latents import draw_latents
 
 N = 3000  # scenes per world: 4 SE of a 0.3 share is ~0.047 at this size
 

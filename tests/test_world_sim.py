@@ -15,7 +15,7 @@ from causalvad.world.frames import EgoFrame
 from causalvad.world.paths import Path
 from causalvad.world.raster import _densify, render_raster
 from causalvad.world.roads import junction_road, straight_road
-from causalvad.world.scenario import draw_latents
+from causalvad.world.latents import draw_latents
 
 
 def test_command_rule_hand_values():

@@ -21,7 +21,8 @@ from causalvad.sim.routes import make_route
 from causalvad.world.agents import CLASS, SIZES, AgentSpec, speed_schedule
 from causalvad.world.expert import EGO_FRONT, IDM_S0
 from causalvad.world.roads import straight_road
-from causalvad.world.scenario import Scene, draw_latents
+from causalvad.world.latents import draw_latents
+from causalvad.world.scenario import Scene
 from causalvad.world.simulate import run_scene
 
 INERTIA_STREAM = 11

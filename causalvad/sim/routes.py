@@ -109,7 +109,8 @@ def draw_route(cfg: WorldConfig, split: str, index: int, duration_s: tuple | flo
                time_slack_s: float = TIME_SLACK_S) -> Route:
     """Route ``index`` of ``split`` (see the module doc). ``duration_s``: a (lo, hi) range the
     duration is drawn from (default 20..40 s) or a fixed value."""
-    from causalvad.world.scenario import build_scene, draw_latents
+    from causalvad.world.latents import draw_latents
+    from causalvad.world.scenario import build_scene
 
     check_split(split)
     if not isinstance(index, (int, np.integer)) or index < 0:

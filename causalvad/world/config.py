@@ -6,7 +6,7 @@ Every knob is a plain dataclass field, so the command line sets it as ``key=valu
 The five confounder knobs run from 0 (off: the correlation is absent from train) to 1
 (paper-like strength). They shape only *which scenes are drawn* in ``train``/``val``; the
 expert's causal mechanism (what makes it brake, turn or slow down) never depends on them.
-See ``causalvad.world.scenario`` for exactly what each knob does.
+See ``causalvad.world.latents`` for exactly what each knob does.
 
 ``decorrelated=true`` turns the world into the *oracle world* (``causalvad.world.oracle``):
 train/val keep every cause's rate under the knobs but draw the causes independently of each
@@ -55,7 +55,7 @@ class WorldConfig:
     raster_dropout: float = 0.02  # share of cells whose return is lost in clear weather
     weather_max: float = 1.0  # weather level is drawn uniformly in [0, weather_max] per scene
 
-    # Confounder knobs (0 off .. 1 paper-like); see causalvad.world.scenario.
+    # Confounder knobs (0 off .. 1 paper-like); see causalvad.world.latents.
     ego_inertia: float = 1.0
     straight_bias: float = 1.0
     intersection_decel: float = 1.0

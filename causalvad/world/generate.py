@@ -33,7 +33,8 @@ def generate_shard(cfg: WorldConfig, split: str, shard: int, num_samples: int) -
     latents for train/val when ``cfg.decorrelated``; see ``causalvad.world.oracle``)."""
     from causalvad.world.frames import build_frames
     from causalvad.world.oracle import decorrelated_latents
-    from causalvad.world.scenario import build_scene, draw_latents
+    from causalvad.world.latents import draw_latents
+    from causalvad.world.scenario import build_scene
     from causalvad.world.simulate import SceneFailed, run_scene
 
     oracle = bool(cfg.decorrelated) and split in TRAIN_SPLITS  # the suites keep their draws

@@ -2,7 +2,7 @@
 
 The positive control of the causal audit. ``WorldConfig.decorrelated=true`` makes the
 ``train`` and ``val`` splits draw their latents with ``decorrelated_latents`` instead of
-``scenario.draw_latents``; the counterfactual suites, the road / agent layout
+``latents.draw_latents``; the counterfactual suites, the road / agent layout
 (``build_scene``), the expert and the sensors are unchanged. A model trained on the oracle
 world sees the same rates of every cause and effect as one trained on the default world, but
 no cause travels with another, so "did the model learn the shortcut?" has a known "no" answer
@@ -51,7 +51,7 @@ from __future__ import annotations
 import numpy as np
 
 from causalvad.world.config import TRAIN_SPLITS, WorldConfig
-from causalvad.world.scenario import Latents, draw_latents
+from causalvad.world.latents import Latents, draw_latents
 
 JUNCTIONS = ("intersection", "t_junction")
 FAMILIES = ("road", "braking", "pedestrians", "barriers", "cones", "cut_in")  # draws A..F, in rng order

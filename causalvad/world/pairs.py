@@ -203,7 +203,8 @@ def _preview(scene):
 
 def _draw_base(rng, cfg: WorldConfig, pcfg: PairsConfig, iv):
     """(base scene, its factual simulation, key frame, key step, redraws) for ``iv``."""
-    from causalvad.world.scenario import build_scene, draw_latents
+    from causalvad.world.latents import draw_latents
+    from causalvad.world.scenario import build_scene
     from causalvad.world.simulate import SceneFailed, run_scene
 
     draw = draw_latents
