@@ -10,17 +10,10 @@ import numpy as np
 import pytest
 from sample_factory import make_sample
 
-from causalvad.viz.figures import (
-    box_corners,
-    mean_l2_to_expert,
-    method_color,
-    plot_attention,
-    plot_plans,
-    plot_robustness,
-    plot_training_curves,
-    plot_tsne,
-    read_log,
-)
+from causalvad.viz.curves import plot_robustness, plot_training_curves, read_log
+from causalvad.viz.figures import box_corners, mean_l2_to_expert, plot_attention, plot_plans
+from causalvad.viz.style import method_color
+from causalvad.viz.tsne import plot_tsne
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

@@ -18,7 +18,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from causalvad.atomic import atomic_path
-from causalvad.viz.figures import method_color
+from causalvad.viz.style import method_color
 
 PANELS = (
     ("causal response error (m)", "pairs", "response_error"),

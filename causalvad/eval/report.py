@@ -125,7 +125,9 @@ def write_figures(out: Path, world: Path, runs: dict, progress: bool = True) -> 
     """Plans on counterfactual scenes, ego-query attention, t-SNE of ego queries, training curves."""
     from causalvad.data.store import open_store
     from causalvad.eval.evaluate import align
-    from causalvad.viz import figures as fig
+    from causalvad.viz.curves import plot_robustness, plot_training_curves
+    from causalvad.viz.figures import plot_attention, plot_plans
+    from causalvad.viz.tsne import plot_tsne
 
     figdir = out / "figures"
     made = {}
@@ -154,24 +156,24 @@ def write_figures(out: Path, world: Path, runs: dict, progress: bool = True) -> 
         plans["CausalVAD"].append(causal["plan"][i])
         titles.append(f"{split} {samples[i].token}")
     if scenes:
-        made["Plans on counterfactual scenes (expert, VAD, CausalVAD)"] = fig.plot_plans(
+        made["Plans on counterfactual scenes (expert, VAD, CausalVAD)"] = plot_plans(
             scenes, {k: np.stack(v) for k, v in plans.items()}, figdir / "plans_counterfactual.png", titles=titles)
         causal = preds("CausalVAD", "cf_midblock_brake") or preds("CausalVAD", "val")
         if causal is not None:
             sample = scenes[0]
             j = int(np.flatnonzero(causal["token"] == sample.token)[0]) if sample.token in set(causal["token"].tolist()) else 0
-            made["CausalVAD ego-query attention"] = fig.plot_attention(
+            made["CausalVAD ego-query attention"] = plot_attention(
                 sample, causal["ego_agent_attention"][j], causal["det_boxes"][j], causal["det_scores"][j],
                 causal["ego_map_attention"][j], causal["map_polylines"][j], figdir / "attention.png", title=sample.token)
     vad_val, causal_val = preds("VAD", "val"), preds("CausalVAD", "val")
     if vad_val is not None and causal_val is not None:
-        made["t-SNE of final ego queries by command"] = fig.plot_tsne(
+        made["t-SNE of final ego queries by command"] = plot_tsne(
             {"VAD": vad_val["ego_query"], "CausalVAD": causal_val["ego_query"]}, vad_val["command"], figdir / "tsne_ego_queries.png")
     logs = {f"{m} s{s}": run / "log.jsonl" for m, rs in runs.items() for s, run in rs if (run / "log.jsonl").exists()}
     if logs:
-        made["Training curves"] = fig.plot_training_curves(logs, figdir / "training_curves.png")
+        made["Training curves"] = plot_training_curves(logs, figdir / "training_curves.png")
     tables = json.loads((out / "tables.json").read_text())
     velocity = {m: {c: v["L2"]["avg"] for c, v in conds.items()} for m, conds in tables["ego_status"].items()}
-    made["L2 avg under ego-velocity perturbation"] = fig.plot_robustness(
+    made["L2 avg under ego-velocity perturbation"] = plot_robustness(
         velocity, figdir / "ego_velocity.png", xlabel="ego velocity at test time", ylabel="L2 avg (m)")
     return made
