@@ -314,7 +314,7 @@ def _corrupt_and_convert(table: str, change):
 
 
 def _table_names():
-    from causalvad.data.nuscenes_convert import TABLE_FIELDS
+    from causalvad.data.nuscenes_tables import TABLE_FIELDS
 
     return sorted(TABLE_FIELDS)
 
@@ -328,7 +328,7 @@ def _retyped(value):
 def test_a_record_missing_a_field_or_of_the_wrong_type_is_named(table, how, record_pick, field_pick):
     import json
 
-    from causalvad.data.nuscenes_convert import TABLE_FIELDS
+    from causalvad.data.nuscenes_tables import TABLE_FIELDS
     from causalvad.data.nuscenes_layout import NuScenesDataError
 
     source, reference = _nuscenes_export()

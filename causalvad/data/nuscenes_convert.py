@@ -24,11 +24,8 @@ shard per ``ConvertConfig.scenes_per_shard`` scenes). Conventions, as VAD's conv
   [17] yaw change since the previous key frame in degrees (0 at a scene start).
   ``ego_status`` = (vx, vy) of that vel and (ax, ay) of that accel turned into our frame,
   and the z rotation rate.
-- Map: VAD's VectorizedLocalMap: a 30 m x 60 m patch at the lidar pose; dividers are
-  road_divider and lane_divider lines cut to the patch; ped crossings and the boundary are the
-  outlines of the union of ped_crossing polygons, resp. of road_segment and lane polygons, in
-  the patch, cut to the patch shrunk by ``contour_margin_m`` (0.2 m), exteriors clockwise and
-  holes counter-clockwise; every piece resampled to 20 points evenly along its length.
+- Map: VAD's VectorizedLocalMap (``data.nuscenes_map``), the patch shrunk by ``contour_margin_m``
+  (0.2 m) for ped crossings and the boundary.
 - Cameras: the 6 key-frame JPEGs in nuScenes order; ``images="copy"`` decodes them into the
   store (resized to ``image_size`` if set, intrinsics scaled alike); ``images="lazy"`` stores a
   (6,3,0,0) placeholder and an index of JPEG paths (``images.json`` beside the split), read by
@@ -50,10 +47,7 @@ import numpy as np
 from causalvad.atomic import atomic_write_text
 from causalvad.config import to_dict
 from causalvad.data.nuscenes_layout import (
-    BOUNDARY_LAYERS,
-    DIVIDER_LAYERS,
     LIDAR_CHANNEL,
-    PED_CROSSING_LAYERS,
     NuScenesDataError,
     quaternion_yaw,
     require_path,
@@ -61,19 +55,19 @@ from causalvad.data.nuscenes_layout import (
     transform,
 )
 from causalvad.data.lazy_images import LAZY_IMAGE_INDEX, LazyImageStore, load_image
+from causalvad.data.nuscenes_map import MapIndex, map_elements
+from causalvad.data.nuscenes_tables import check_tables
 from causalvad.data.sample import DrivingSample
 from causalvad.geometry import (
     CAMERAS,
     DETECTION_CLASSES,
     FUTURE_STEPS,
     HISTORY_STEPS,
-    MAP_POINTS,
     X_MAX,
     X_MIN,
     Y_MAX,
     Y_MIN,
     command_from_future,
-    resample_polyline,
 )
 
 IMAGE_INDEX = LAZY_IMAGE_INDEX
@@ -171,69 +165,6 @@ def convert_nuscenes(dataroot, version: str, out_dir, split: str = "train", prog
     return counts
 
 
-_STR, _INT, _NUM, _LIST, _BOOL = (str,), (int,), (int, float), (list,), (bool,)
-_TOKEN = {"token": _STR}
-# The fields the devkit and the converter read, per table, and the JSON types they must have
-# (``prev``/``next`` are "" at a scene's ends; ``camera_intrinsic`` is [] for non-cameras).
-TABLE_FIELDS = {
-    "category": {**_TOKEN, "name": _STR},
-    "attribute": {**_TOKEN, "name": _STR},
-    "visibility": {**_TOKEN, "level": _STR},
-    "instance": {**_TOKEN, "category_token": _STR, "nbr_annotations": _INT, "first_annotation_token": _STR,
-                 "last_annotation_token": _STR},
-    "sensor": {**_TOKEN, "channel": _STR, "modality": _STR},
-    "calibrated_sensor": {**_TOKEN, "sensor_token": _STR, "translation": _LIST, "rotation": _LIST, "camera_intrinsic": _LIST},
-    "ego_pose": {**_TOKEN, "translation": _LIST, "rotation": _LIST, "timestamp": _INT},
-    "log": {**_TOKEN, "location": _STR},
-    "scene": {**_TOKEN, "log_token": _STR, "nbr_samples": _INT, "first_sample_token": _STR, "last_sample_token": _STR,
-              "name": _STR},
-    "sample": {**_TOKEN, "timestamp": _INT, "scene_token": _STR, "prev": _STR, "next": _STR},
-    "sample_data": {**_TOKEN, "sample_token": _STR, "ego_pose_token": _STR, "calibrated_sensor_token": _STR,
-                    "timestamp": _INT, "is_key_frame": _BOOL, "filename": _STR, "prev": _STR, "next": _STR},
-    "sample_annotation": {**_TOKEN, "sample_token": _STR, "instance_token": _STR, "visibility_token": _STR,
-                          "attribute_tokens": _LIST, "translation": _LIST, "size": _LIST, "rotation": _LIST,
-                          "prev": _STR, "next": _STR, "num_lidar_pts": _INT, "num_radar_pts": _INT},
-    "map": {**_TOKEN, "log_tokens": _LIST, "filename": _STR},
-}
-_VECTOR_LENGTHS = {"translation": 3, "rotation": 4, "size": 3}
-
-
-def check_tables(root, version: str) -> None:
-    """Raise ``NuScenesDataError`` naming the table file, the record and the field when a JSON
-    table the devkit loads is unreadable, not a list of records, or has a field missing or of the
-    wrong type (the devkit would fail with a bare KeyError / TypeError / JSONDecodeError)."""
-    folder = Path(root) / version
-    for table, fields in TABLE_FIELDS.items():
-        path = folder / f"{table}.json"
-        require_path(path, f"nuScenes table {table}.json", Path(root), version)
-        where = f"nuScenes table {path}"
-        try:
-            records = json.loads(path.read_bytes().decode("utf-8"))
-        except UnicodeDecodeError as e:
-            raise NuScenesDataError(f"{where} is not UTF-8 text (byte {e.start}); re-download or re-export it") from None
-        except json.JSONDecodeError as e:
-            raise NuScenesDataError(f"{where} is not valid JSON ({e.msg} at line {e.lineno} column {e.colno}); "
-                                    f"the file is truncated or altered: re-download or re-export it") from None
-        if not isinstance(records, list):
-            raise NuScenesDataError(f"{where}: expected a JSON list of records, got {type(records).__name__}")
-        for i, record in enumerate(records):
-            if not isinstance(record, dict):
-                raise NuScenesDataError(f"{where}: record {i} is {type(record).__name__}; expected a JSON object")
-            for field, types in fields.items():
-                if field not in record:
-                    raise NuScenesDataError(f"{where}: record {i} (token {record.get('token')!r}) has no field {field!r}")
-                value = record[field]
-                ok = isinstance(value, types) and not (types is not _BOOL and isinstance(value, bool))
-                if ok and field in _VECTOR_LENGTHS:
-                    ok = len(value) == _VECTOR_LENGTHS[field] and all(
-                        isinstance(v, _NUM) and not isinstance(v, bool) and math.isfinite(v) for v in value)
-                if not ok:
-                    expected = f"a list of {_VECTOR_LENGTHS[field]} numbers" if field in _VECTOR_LENGTHS else \
-                        " or ".join(t.__name__ for t in types)
-                    raise NuScenesDataError(f"{where}: record {i} (token {record.get('token')!r}) field {field!r} is "
-                                            f"{value!r:.60}; expected {expected}")
-
-
 def open_nuscenes(dataroot, version: str):
     """(NuScenes, {location: MapIndex of its NuScenesMap}, NuScenesCanBus); clear errors for missing parts."""
     from nuscenes.can_bus.can_bus_api import NuScenesCanBus
@@ -325,7 +256,7 @@ def _convert_scene(nusc, maps, can_bus, scene, cfg: ConvertConfig):
         future = np.where(future_mask[:, None], np.nan_to_num(future), 0.0)
         can, status = _can_bus(ego_poses, i, pose_messages, message_utimes, sample["timestamp"])
         boxes, velocities, labels, fut, fut_yaw, fut_mask = _objects(nusc, sample, samples, sample_index, i, g2l, cfg)
-        polylines, map_labels = _map_elements(map_index, l2g[i], cfg)
+        polylines, map_labels = map_elements(map_index, l2g[i], cfg.contour_margin_m)
         images, intrinsics, cam2ego, paths = _cameras(nusc, sample, np.linalg.inv(_lidar_to_ego(nusc, sample)), cfg)
         yield DrivingSample(
             token=sample["token"], scene=scene["name"], timestamp=(sample["timestamp"] - t0) * 1e-6,
@@ -439,127 +370,6 @@ def _yaw_in(g2l_rotation: np.ndarray, quaternion) -> float:
     """Yaw (rad, from +x counter-clockwise) in the lidar frame of a global (w,x,y,z) rotation."""
     r = g2l_rotation @ rotation_matrix(quaternion)
     return math.atan2(r[1, 0], r[0, 0])
-
-
-# ----------------------------------------------------------------------------------------------
-# Map (VAD's VectorizedLocalMap)
-
-
-class MapIndex:
-    """Bounding boxes of a map's divider, crossing and road records, computed once with the
-    devkit's ``get_bounds``, so a patch query tests only the records whose box meets the patch
-    (the devkit's get_records_in_patch extracts every record's geometry on every call)."""
-
-    LAYERS = DIVIDER_LAYERS + PED_CROSSING_LAYERS + BOUNDARY_LAYERS
-
-    def __init__(self, nusc_map):
-        self.nusc_map = nusc_map
-        self.tokens, self.bounds = {}, {}
-        for layer in self.LAYERS:
-            records = getattr(nusc_map, layer)
-            self.tokens[layer] = [r["token"] for r in records]
-            self.bounds[layer] = np.array([nusc_map.get_bounds(layer, r["token"]) for r in records]).reshape(-1, 4)
-
-    def records_in(self, box) -> dict:
-        """{layer: tokens whose bounding box meets ``box`` = (x_min, y_min, x_max, y_max)}."""
-        x1, y1, x2, y2 = box
-        out = {}
-        for layer in self.LAYERS:
-            b = self.bounds[layer]
-            hit = (b[:, 0] <= x2) & (b[:, 2] >= x1) & (b[:, 1] <= y2) & (b[:, 3] >= y1)
-            out[layer] = [self.tokens[layer][i] for i in np.flatnonzero(hit)]
-        return out
-
-
-def _map_elements(map_index: MapIndex, l2g: np.ndarray, cfg: ConvertConfig):
-    """(M,20,2) polylines and (M,) labels in the lidar frame of pose ``l2g``."""
-    nusc_map = map_index.nusc_map
-    from shapely import affinity
-    from shapely.geometry import Polygon, box
-    from shapely.ops import unary_union
-
-    g2l = np.linalg.inv(l2g)
-    corners = np.array([[X_MIN, Y_MIN], [X_MAX, Y_MIN], [X_MAX, Y_MAX], [X_MIN, Y_MAX]])
-    patch = Polygon(corners @ l2g[:2, :2].T + l2g[:2, 3])
-    bounds = patch.bounds
-    to_local = [g2l[0, 0], g2l[0, 1], g2l[1, 0], g2l[1, 1], g2l[0, 3], g2l[1, 3]]
-    records = map_index.records_in(bounds)
-    lines, labels = [], []
-    for layer in DIVIDER_LAYERS:
-        for token in records.get(layer, []):
-            geom = nusc_map.extract_line(nusc_map.get(layer, token)["line_token"]).intersection(patch)
-            for piece in _lines_of(affinity.affine_transform(geom, to_local)):
-                lines.append(piece)
-                labels.append(0)
-    margin = cfg.contour_margin_m
-    local_patch = box(X_MIN + margin, Y_MIN + margin, X_MAX - margin, Y_MAX - margin)
-    for label, layers in ((1, PED_CROSSING_LAYERS), (2, BOUNDARY_LAYERS)):
-        polygons = []
-        for layer in layers:
-            for token in records.get(layer, []):
-                polygon = nusc_map.extract_polygon(nusc_map.get(layer, token)["polygon_token"])
-                if not polygon.is_valid:
-                    polygon = polygon.buffer(0)
-                clipped = polygon.intersection(patch)
-                if not clipped.is_empty:
-                    polygons.append(affinity.affine_transform(clipped, to_local))
-        if not polygons:
-            continue
-        union = unary_union(polygons)
-        for piece in _outline_pieces(union, local_patch):
-            lines.append(piece)
-            labels.append(label)
-    resampled = [_resample(piece) for piece in lines if piece.length > 1e-6]
-    labels = [lab for lab, piece in zip(labels, lines) if piece.length > 1e-6]
-    if not resampled:
-        return np.zeros((0, MAP_POINTS, 2)), np.zeros(0, np.int64)
-    return np.stack(resampled), np.array(labels, dtype=np.int64)
-
-
-def _lines_of(geom) -> list:
-    """LineStrings in a (multi)line or collection result."""
-    if geom.is_empty:
-        return []
-    if geom.geom_type == "LineString":
-        return [geom]
-    if geom.geom_type == "LinearRing":
-        from shapely.geometry import LineString
-
-        return [LineString(geom.coords)]
-    if hasattr(geom, "geoms"):
-        return [line for g in geom.geoms for line in _lines_of(g)]
-    return []
-
-
-def _outline_pieces(union, local_patch) -> list:
-    """VAD's poly_geoms_to_instances: exteriors clockwise, holes counter-clockwise, cut to the patch,
-    the pieces of one ring merged where they meet."""
-    from shapely.geometry import LinearRing, LineString
-    from shapely.ops import linemerge
-
-    polygons = [g for g in getattr(union, "geoms", [union]) if g.geom_type == "Polygon"]
-    pieces = []
-    for polygon in polygons:
-        exterior = LinearRing(polygon.exterior.coords)
-        if exterior.is_ccw:
-            exterior = LinearRing(list(exterior.coords)[::-1])
-        rings = [exterior]
-        for hole in polygon.interiors:
-            ring = LinearRing(hole.coords)
-            if not ring.is_ccw:
-                ring = LinearRing(list(ring.coords)[::-1])
-            rings.append(ring)
-        for ring in rings:
-            cut = LineString(ring.coords).intersection(local_patch)
-            if cut.geom_type == "MultiLineString":
-                cut = linemerge(cut)  # rejoin the ring's first and last piece, as VAD does
-            pieces += _lines_of(cut)
-    return pieces
-
-
-def _resample(line) -> np.ndarray:
-    """(20,2) points evenly spaced along ``line`` (VAD's fixed_num sampling)."""
-    return resample_polyline(np.asarray(line.coords)[:, :2], num=MAP_POINTS)
 
 
 # ----------------------------------------------------------------------------------------------
