@@ -68,7 +68,7 @@ from causalvad.world.expert import CONE_RADIUS, EGO_FRONT
 from causalvad.world.frames import EgoFrame, in_range
 from causalvad.world.paths import Path
 from causalvad.world.roads import ARM_LENGTH, HALF_WIDTH, JUNCTION_HALF, LANE_WIDTH, junction_road
-from causalvad.world.scenario import Scene, _conflict, _jitter
+from causalvad.world.scenario import Scene, first_conflict, jittered_size
 from causalvad.world.simulate import SimulatedScene
 
 MIDBLOCK = ("straight", "curve")
@@ -187,13 +187,13 @@ def _fits(f: Factual, new: list, visible: bool = True) -> bool:
 
 def _pedestrian(rng, path: Path, s0: float, schedule: np.ndarray, role: str) -> AgentSpec:
     v0 = float(schedule[0])
-    return AgentSpec(CLASS["pedestrian"], _jitter(rng, SIZES["pedestrian"], 0.12), role, path=path, group=None, s0=float(s0),
+    return AgentSpec(CLASS["pedestrian"], jittered_size(rng, SIZES["pedestrian"], 0.12), role, path=path, group=None, s0=float(s0),
                      v0=v0, v_des=schedule, a_max=2.0, b_max=3.0, idm=False, reflectivity=float(rng.uniform(0.3, 0.9)))
 
 
 def _static(rng, name: str, route: Path, s: float, d: float, role: str, yaw_offset: float = 0.0) -> AgentSpec:
     xy, yaw = route.pose(s, d)
-    return AgentSpec(CLASS[name], _jitter(rng, SIZES[name], 0.05), role, xy=xy, yaw=float(yaw), yaw_offset=yaw_offset,
+    return AgentSpec(CLASS[name], jittered_size(rng, SIZES[name], 0.05), role, xy=xy, yaw=float(yaw), yaw_offset=yaw_offset,
                      reflectivity=float(rng.uniform(0.3, 0.9)))
 
 
@@ -251,7 +251,7 @@ def cut_in(f: Factual) -> Edit:
     steps, dt = f.scene.steps, f.scene.dt
     for _ in range(f.tries):
         v_cut = f.ego_v * f.rng.uniform(0.6, 0.95)
-        size = _jitter(f.rng, SIZES["car"])
+        size = jittered_size(f.rng, SIZES["car"])
         s_at_t = f.ego_s + EGO_FRONT + f.rng.uniform(4.0, 10.0) + size[1] / 2  # its centre at t_k
         profile = lane_change_profile(steps, dt, -LANE_WIDTH, 0.0, f.t_on, f.rng.uniform(2.5, 3.5))
         spec = AgentSpec(CLASS["car"], size, "cut_in", path=f.scene.route, group=None, s0=float(s_at_t - v_cut * f.t),
@@ -269,10 +269,10 @@ def crossing_traffic(f: Factual) -> Edit:
         if not groups:
             break
         path = road.groups[groups[int(f.rng.integers(len(groups)))]]
-        s_conf, s_route = _conflict(path, route)
+        s_conf, s_route = first_conflict(path, route)
         v_c = f.rng.uniform(7.0, 11.0)
         arrive = f.t + f.rng.uniform(0.5, 1.5)  # its centre reaches the ego's path then
-        size = _jitter(f.rng, SIZES["car"])
+        size = jittered_size(f.rng, SIZES["car"])
         if s_conf is None or s_route < f.ego_s + 8.0:
             continue
         spec = AgentSpec(CLASS["car"], size, "crossing", path=path, group=None, s0=float(s_conf - v_c * arrive), v0=float(v_c),

@@ -64,7 +64,8 @@ def _vehicle_class(rng, allow_big=True):
     return draw_choice(rng, names, probs)
 
 
-def _jitter(rng, size, scale=0.08):
+def jittered_size(rng, size, scale=0.08):
+    """``size`` with each dimension scaled by U(1 - scale, 1 + scale)."""
     return tuple(float(x * rng.uniform(1 - scale, 1 + scale)) for x in size)
 
 
@@ -123,7 +124,7 @@ def build_scene(rng: np.random.Generator, cfg: WorldConfig, latents: Latents) ->
         """Background traffic crossing the ego's path passes it >= 4 s away from the ego, so
         that only the drawn ``crossing_traffic`` latent makes the expert yield."""
         if group not in conflicts:
-            conflicts[group] = _conflict(path, route)
+            conflicts[group] = first_conflict(path, route)
         s_path, s_route = conflicts[group]
         if s_path is None or s_path < s_start:
             return True
@@ -139,7 +140,7 @@ def build_scene(rng: np.random.Generator, cfg: WorldConfig, latents: Latents) ->
 
     def add_vehicle(role, path, group, s_start, lane, v, name=None, v_des=None, d_profile=None, b_max=4.0, big=True, **tags):
         name = name or _vehicle_class(rng, allow_big=big)
-        size = _jitter(rng, SIZES[name])
+        size = jittered_size(rng, SIZES[name])
         if not free(group, lane, s_start, size[1]):
             return None
         if role in ("background", "turning") and group not in ("ego", lane1_name) and not _clear_of_ego(path, group, s_start, v):
@@ -234,7 +235,7 @@ def build_scene(rng: np.random.Generator, cfg: WorldConfig, latents: Latents) ->
         if crossing_groups:
             group = draw_choice(rng, crossing_groups)
             path = road.groups[group]
-            s_car_conf, s_ego_conf = _conflict(path, route)
+            s_car_conf, s_ego_conf = first_conflict(path, route)
             if s_car_conf is not None:
                 t_ego = (s_ego_conf - s0) / cruise
                 v_c = rng.uniform(7.0, 11.0)
@@ -305,7 +306,7 @@ def build_scene(rng: np.random.Generator, cfg: WorldConfig, latents: Latents) ->
     for j in range(int(rng.integers(0, {"low": 1, "medium": 2, "high": 3}[latents.density]))):
         gap = 8.0 + 1.2 * scene.v0 + rng.uniform(0, 12) + 14.0 * j
         name = _vehicle_class(rng, allow_big=True)
-        size = _jitter(rng, SIZES[name])
+        size = jittered_size(rng, SIZES[name])
         followers.append(AgentSpec(CLASS[name], size, "follower", path=route, group="ego", s0=float(s0 - gap), d0=0.0,
                                    v0=float(scene.v0), v_des=np.full(steps, cruise * 1.05), reflectivity=float(rng.uniform(0.3, 0.9))))
     scene.specs = specs
@@ -323,7 +324,7 @@ def _ahead_far(s, v, s0, v0, rng) -> bool:
 
 
 def _add_static_on_path(specs, rng, name, path, group, s, d, role, yaw_offset=0.0):
-    size = _jitter(rng, SIZES[name], 0.05)
+    size = jittered_size(rng, SIZES[name], 0.05)
     xy, yaw = path.pose(s, d)
     if group is None:
         specs.append(AgentSpec(CLASS[name], size, role, xy=xy, yaw=float(yaw), yaw_offset=yaw_offset,
@@ -333,7 +334,7 @@ def _add_static_on_path(specs, rng, name, path, group, s, d, role, yaw_offset=0.
                                v_des=None, a_max=0.0, yaw_offset=yaw_offset, reflectivity=float(rng.uniform(0.3, 0.9))))
 
 
-def _conflict(path: Path, route: Path):
+def first_conflict(path: Path, route: Path):
     """Arclengths (on ``path``, on ``route``) of the first point where the two paths meet (< 1.5 m)."""
     s_r, d_r = route.project(path.points)
     close = np.flatnonzero((np.abs(d_r) < 1.5) & (s_r > 0) & (s_r < route.length))
@@ -350,7 +351,7 @@ def _add_pedestrians(rng, scene: Scene, specs, steps, dt, t_frames, ego_s_at):
     def add(path, s_start, speed, t_start, role, stop_at=None):
         schedule = speed_schedule(steps, dt, 0.0, [(t_start, speed)] + ([(stop_at, 0.0)] if stop_at else []))
         v0 = speed if t_start <= 0 else 0.0
-        specs.append(AgentSpec(CLASS["pedestrian"], _jitter(rng, ped, 0.12), role, path=path, group=None, s0=float(s_start),
+        specs.append(AgentSpec(CLASS["pedestrian"], jittered_size(rng, ped, 0.12), role, path=path, group=None, s0=float(s_start),
                                v0=v0, v_des=schedule, a_max=2.0, b_max=3.0, idm=False, reflectivity=float(rng.uniform(0.3, 0.9))))
 
     def crossing_path(centre, across, half):
@@ -362,7 +363,7 @@ def _add_pedestrians(rng, scene: Scene, specs, steps, dt, t_frames, ego_s_at):
 
     def timed_crossing(path, role, earliest=0.0):
         """Reach the ego's lane when the ego would be 15-35 m short of it."""
-        s_on_path, s_on_route = _conflict(path, route)
+        s_on_path, s_on_route = first_conflict(path, route)
         if s_on_path is None:
             return
         v = rng.uniform(1.0, 1.6)
@@ -396,7 +397,7 @@ def _add_pedestrians(rng, scene: Scene, specs, steps, dt, t_frames, ego_s_at):
         xy, yaw = route.pose(s_cross, LANE_WIDTH / 2)  # the road centre line
         normal = np.array([-np.sin(yaw), np.cos(yaw)])
         path = crossing_path(xy, normal, HALF_WIDTH)
-        s_on_path, _ = _conflict(path, route)
+        s_on_path, _ = first_conflict(path, route)
         v = rng.uniform(1.1, 1.7)
         if s_on_path is not None:
             start = max(0.0, t_start - 0.0)
