@@ -32,7 +32,7 @@ import time
 
 
 def serial_drive(world, spec, data_dir, routes: int) -> list[dict]:
-    from causalvad.sim.drive import _round, drive_route
+    from causalvad.sim.drive import round_floats, drive_route
     from causalvad.sim.env import DrivingEnv
     from causalvad.sim.pdms import aggregate_pdms
     from causalvad.sim.pdms_frames import score_route_frames
@@ -47,7 +47,7 @@ def serial_drive(world, spec, data_dir, routes: int) -> list[dict]:
         rec = drive_route(env, planner, route)
         rec["pdms"] = aggregate_pdms(score_route_frames(route, planner, world, road=env.road))
         records.append(rec)
-    return _round(records)
+    return round_floats(records)
 
 
 def main(argv=None) -> int:

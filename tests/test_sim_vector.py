@@ -34,7 +34,7 @@ def model_planner():
 
 def test_serial_path_is_the_legacy_loop(world):
     """planner_batch=1 with routes in flight = drive_route + score_route_frames, route by route."""
-    from causalvad.sim.drive import _round, drive_route, run_drive
+    from causalvad.sim.drive import round_floats, drive_route, run_drive
     from causalvad.sim.env import DrivingEnv
     from causalvad.sim.pdms import aggregate_pdms
     from causalvad.sim.pdms_frames import score_route_frames
@@ -50,7 +50,7 @@ def test_serial_path_is_the_legacy_loop(world):
         rec["pdms"] = aggregate_pdms(score_route_frames(route, planner, world, road=env.road))
         legacy.append(rec)
     batched = run_drive(world, "val", "constant-velocity", routes=2, batch=2)
-    assert json.dumps(_round(legacy), sort_keys=True) == json.dumps(batched["routes"], sort_keys=True)
+    assert json.dumps(round_floats(legacy), sort_keys=True) == json.dumps(batched["routes"], sort_keys=True)
 
 
 @pytest.mark.parametrize("spec", ["constant-velocity", "always-brake"])

@@ -14,7 +14,7 @@ from causalvad.engine.build import build_model
 from causalvad.model.vad import count_parameters
 
 
-def _parameter_counter(cfg: RunConfig):
+def parameter_counter(cfg: RunConfig):
     """``count_parameters`` of ``cfg``'s planner (VAD's stages, or SparseDrive's: model/sparse/model.py)."""
     if cfg.model.arch == "sparsedrive":
         from causalvad.model.sparse.model import count_parameters as count_sparse
@@ -125,7 +125,7 @@ def profile(cfg: RunConfig, repeats: int = 10, compare_scis: bool = True, device
     # the entries keep their names VAD / CausalVAD (the baseline and +SCIS) whatever the planner;
     # "arch" says which family the preset builds
     result["arch"] = cfg.model.arch
-    counter = _parameter_counter(cfg)
+    counter = parameter_counter(cfg)
     variants = [("VAD", dataclasses.replace(cfg, scis=dataclasses.replace(cfg.scis, mode="none")))]
     if compare_scis:
         variants.append(("CausalVAD", dataclasses.replace(cfg, scis=dataclasses.replace(cfg.scis, mode="both"))))

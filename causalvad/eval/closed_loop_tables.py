@@ -68,7 +68,7 @@ def drive_planner(world_dir: Path, spec: str, seed: int, routes: int, inertia_ro
                   batch: int = 8, progress: bool = False, cache_dir=None) -> dict:
     """Everything one cached file holds (see the module doc) for ``spec`` at ``seed``;
     ``cache_dir``: where ego-mlp caches its weights if the world store is read-only."""
-    from causalvad.sim.drive import _round, run_drive
+    from causalvad.sim.drive import round_floats, run_drive
     from causalvad.sim.inertia import run_inertia
     from causalvad.sim.pdms import aggregate_pdms
     from causalvad.sim.planners import make_planner
@@ -86,7 +86,7 @@ def drive_planner(world_dir: Path, spec: str, seed: int, routes: int, inertia_ro
     makers = [lambda i=i: draw_route(shifted, "val", i) for i in range(routes)]
     frames = pdms_many(shifted, "val", planner, makers, perturbs, batch=batch)
     zero_shot = {label: aggregate_pdms(f) for label, f in frames.items()}
-    return _round({"version": VERSION, "spec": spec, "seed": seed, "routes": routes, "inertia_routes": inertia_routes,
+    return round_floats({"version": VERSION, "spec": spec, "seed": seed, "routes": routes, "inertia_routes": inertia_routes,
                    "world": str(world_dir), "shift": SHIFT if shift is None else shift, "planner_record": record,
                    "closed_loop": closed, "inertia": inertia, "zero_shot": zero_shot})
 

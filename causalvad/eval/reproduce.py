@@ -381,13 +381,13 @@ def _upstream_cell(results: list[dict]) -> dict:
 
 
 def _cost_table(cfg, evaluator: _Evaluator, runs: dict) -> dict:
-    from causalvad.engine.profile import _parameter_counter, dummy_inputs, latency_ms
+    from causalvad.engine.profile import parameter_counter, dummy_inputs, latency_ms
 
     cost = {}
     inputs = dummy_inputs(cfg)
     for method, srcs in runs.items():
         model = evaluator._model(srcs[0][1])
-        count = _parameter_counter(evaluator.configs[srcs[0][1]])  # VAD's stages or SparseDrive's
+        count = parameter_counter(evaluator.configs[srcs[0][1]])  # VAD's stages or SparseDrive's
         latency = latency_ms(model, inputs, repeats=20)
         cost[method] = {"parameters_M": (count(model)["total"] / 1e6, 0.0),
                         "latency_ms": (latency, 0.0), "FPS": (1000.0 / latency, 0.0)}

@@ -21,13 +21,15 @@ from causalvad.sim.pdms import aggregate_pdms
 from causalvad.sim.routes import ABILITIES
 
 
-def _round(x):
+def round_floats(x):
+    """``x`` with every float (in nested dicts and lists) rounded to 6 decimals and numpy scalars
+    made plain Python: DRIVE.json's bytes do not depend on the last bits of a sum."""
     if isinstance(x, float):
         return round(x, 6)
     if isinstance(x, dict):
-        return {k: _round(v) for k, v in x.items()}
+        return {k: round_floats(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [_round(v) for v in x]
+        return [round_floats(v) for v in x]
     if isinstance(x, (np.floating,)):
         return round(float(x), 6)
     if isinstance(x, (np.integer,)):
@@ -127,7 +129,7 @@ def run_drive(world, split: str, planner_spec, data_dir=None, routes: int = 10, 
         rec["pdms"] = aggregate_pdms(frames)
         all_frames += frames
         records.append(rec)
-    return _round({
+    return round_floats({
         "planner": name, "planner_record": record, "split": split, "reactive": bool(reactive),
         "perturb": perturb, "replan_hz": replan_hz, "world_seed": world.seed, "pdms_every_s": pdms_every_s,
         "planner_batch": planner_batch,

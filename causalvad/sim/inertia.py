@@ -72,7 +72,7 @@ def run_inertia(world, planner_spec, data_dir=None, routes: int = 10, perturb=No
                 seed: int = 0, batch: int = 8, planner_batch: int | None = None) -> dict:
     """The inertia test on ``routes`` routes (``planner_spec``: a spec or a planner object, as
     ``drive.run_drive``; ``batch`` routes in flight, which does not change the result)."""
-    from causalvad.sim.drive import _round
+    from causalvad.sim.drive import round_floats
     from causalvad.sim.planners import PLANNER_BATCH, make_planner
     from causalvad.sim.vector import drive_many
 
@@ -95,5 +95,5 @@ def run_inertia(world, planner_spec, data_dir=None, routes: int = 10, perturb=No
                         "started_within_3s": bool(start is not None and start <= START_WITHIN_S),
                         "rc": rec["rc"], "infractions": rec["infractions"]})
     started = [r["time_to_start_s"] for r in records if r["time_to_start_s"] is not None]
-    return _round({"num_routes": routes, "start_rate": float(np.mean([r["started_within_3s"] for r in records])),
+    return round_floats({"num_routes": routes, "start_rate": float(np.mean([r["started_within_3s"] for r in records])),
                    "mean_time_to_start_s": float(np.mean(started)) if started else None, "routes": records})

@@ -37,7 +37,7 @@ from causalvad.data.sample import DrivingSample
 from causalvad.geometry import FUTURE_STEPS
 from causalvad.world.expert import EgoTrack, simulate_expert
 from causalvad.world.frames import EgoFrame
-from causalvad.world.simulate import _cones
+from causalvad.world.simulate import cone_positions
 
 PLANNER_NAMES = ("constant-velocity", "ego-mlp", "expert", "always-brake")
 # Live slots per forward of a learned planner (plus one dummy slot when > 1). 1 by default: on a
@@ -191,7 +191,7 @@ def expert_plan(route, ego: EgoTrack, tracks, step: int) -> np.ndarray:
     replay = EgoTrack(ego.xy[k0:step + 1].copy(), ego.yaw[k0:step + 1].copy(), ego.speed[k0:step + 1].copy(),
                       ego.accel[k0:step + 1].copy(), ego.yaw_rate[k0:step + 1].copy())
     drive = simulate_expert(scene.route, window(tracks, k0, k0 + steps), steps, scene.dt, scene.cruise, float(ego.speed[k0]),
-                            0.0, _cones(scene.specs), replay=replay, replay_steps=1)
+                            0.0, cone_positions(scene.specs), replay=replay, replay_steps=1)
     frame = EgoFrame(ego.xy[step], ego.yaw[step])
     return frame.points(drive.xy[1 + per * np.arange(1, FUTURE_STEPS + 1)])
 

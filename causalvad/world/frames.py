@@ -111,7 +111,7 @@ def clip_map(sim: SimulatedScene, frame: EgoFrame):
     return np.zeros((0, MAP_POINTS, 2)), np.zeros(0, dtype=np.int64), pieces
 
 
-def _can_bus(xy, yaw, speed, accel, yaw_rate, prev_xy, prev_yaw) -> np.ndarray:
+def can_bus_vector(xy, yaw, speed, accel, yaw_rate, prev_xy, prev_yaw) -> np.ndarray:
     """VAD/BEVFormer CAN-bus vector (see DrivingSample): translation and yaw change since the
     previous key frame; rotation as the quaternion of the heading (nuScenes vehicle frame,
     x forward); acceleration, rotation rate and velocity in that frame (x forward, y left,
@@ -163,7 +163,7 @@ def build_frames(sim: SimulatedScene, cfg: WorldConfig, split: str, scene_index:
         ego_history = fr.points(ego.xy[hist_idx])
         v, a, w = ego.speed[i], ego.accel[i], ego.yaw_rate[i]
         ego_status = np.array([0.0, v, -v * w, a, w])
-        can = _can_bus(ego.xy[i], ego.yaw[i], v, a, w, None if prev is None else prev[0], None if prev is None else prev[1])
+        can = can_bus_vector(ego.xy[i], ego.yaw[i], v, a, w, None if prev is None else prev[0], None if prev is None else prev[1])
         prev = (ego.xy[i], ego.yaw[i])
 
         # Objects in range at t.

@@ -194,10 +194,10 @@ def _preview(scene):
     scene's factual arm is checked again)."""
     from causalvad.world.agents import simulate_agents
     from causalvad.world.expert import simulate_expert
-    from causalvad.world.simulate import SimulatedScene, _cones
+    from causalvad.world.simulate import SimulatedScene, cone_positions
 
     tracks = simulate_agents(scene.specs, scene.steps, scene.dt)
-    ego = simulate_expert(scene.route, tracks, scene.steps, scene.dt, scene.cruise, scene.v0, scene.s0, _cones(scene.specs))
+    ego = simulate_expert(scene.route, tracks, scene.steps, scene.dt, scene.cruise, scene.v0, scene.s0, cone_positions(scene.specs))
     return SimulatedScene(scene, ego, tracks)
 
 

@@ -30,7 +30,8 @@ class SimulatedScene:
     tracks: Tracks
 
 
-def _cones(specs) -> np.ndarray:
+def cone_positions(specs) -> np.ndarray:
+    """(K, 2) world positions (m) of the traffic cones among ``specs``."""
     cones = [sp for sp in specs if sp.label == CLASS["traffic_cone"]]
     if not cones:
         return np.zeros((0, 2))
@@ -45,7 +46,7 @@ def run_scene(scene: Scene, margin: float, max_repairs: int = 4, replay: EgoTrac
     route = scene.route
     for _ in range(max_repairs):
         tracks = simulate_agents(specs, scene.steps, scene.dt)
-        ego = simulate_expert(route, tracks, scene.steps, scene.dt, scene.cruise, scene.v0, scene.s0, _cones(specs),
+        ego = simulate_expert(route, tracks, scene.steps, scene.dt, scene.cruise, scene.v0, scene.s0, cone_positions(specs),
                               replay=replay, replay_steps=replay_steps)
         hit = colliding_agents(ego.xy, ego.yaw, tracks.xy, tracks.yaw, tracks.size, margin)
         if not hit.any():

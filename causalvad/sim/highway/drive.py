@@ -62,7 +62,7 @@ def run_highway_drive(world, env_id: str, planner_spec: str, data_dir=None, epis
     """Everything DRIVE.json holds (see the module doc). ``world``: the WorldConfig whose sensor
     model renders the raster (grid, noise, dropout: the planner's training world's);
     ``data_dir``: its store (the ego-MLP trains on its train split)."""
-    from causalvad.sim.drive import _round
+    from causalvad.sim.drive import round_floats
     from causalvad.sim.highway.episode import HighwayEpisode
     from causalvad.sim.planners import make_planner
 
@@ -96,7 +96,7 @@ def run_highway_drive(world, env_id: str, planner_spec: str, data_dir=None, epis
         records.append(rec)
     from causalvad.sim.driving_score import aggregate
 
-    return _round({
+    return round_floats({
         "planner": str(planner_spec), "planner_record": record, "split": SIM_PREFIX + env_id, "sim": SIM_PREFIX + env_id,
         "reactive": True, "perturb": perturb, "replan_hz": replan_hz, "world_seed": cfg.seed, "pdms_every_s": 0.0,
         "weather": weather, "routes": records, "driving": aggregate(records, ABILITIES), "pdms": {"num_frames": 0},

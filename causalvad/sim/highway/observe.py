@@ -5,7 +5,7 @@ world's ego), x right, y forward, metres, 0.5 s steps. Per field:
 
   ego_status (5,)  [0, v, -v w, a, w] as ``world.frames.build_frames`` writes it: v (m/s) the
                    ego's speed, a (m/s^2) and w (rad/s, G frame: > 0 left) the last 0.1 s step's
-  can_bus (18,)    ``world.frames._can_bus`` on the same kinematics, deltas since the previous
+  can_bus (18,)    ``world.frames.can_bus_vector`` on the same kinematics, deltas since the previous
                    observation (0 at the episode start, as at a stored scene's first key frame)
   ego_history      the ego's origin at -2.0 ... -0.5 s; before the episode began, the start pose
                    extrapolated backwards at its start speed and heading (highway-env spawns cars
@@ -34,7 +34,7 @@ from causalvad.data.sample import DrivingSample
 from causalvad.geometry import FUTURE_STEPS, HISTORY_STEPS, STEP_S, command_from_future
 from causalvad.sim.highway.frames import clip_lines, hw_to_global, lane_lines
 from causalvad.world.agents import CLASS, SIZES
-from causalvad.world.frames import EgoFrame, _can_bus, in_range
+from causalvad.world.frames import EgoFrame, can_bus_vector, in_range
 
 NAV_MIN_SPEED = 5.0  # m/s: the navigation future reaches at least 15 m ahead
 SENSOR_STREAM = 7  # SeedSequence stream of the sensor noise (a per-episode constant)
@@ -91,7 +91,7 @@ class HighwayObserver:
         history = fr.points(np.stack([self._ego_at(t - STEP_S * k) for k in range(HISTORY_STEPS, 0, -1)]))
         future = fr.points(self._navigation_future(xy, v))
         prev = self.prev_ego
-        can = _can_bus(xy, yaw, v, a, w, None if prev is None else prev[0], None if prev is None else prev[1])
+        can = can_bus_vector(xy, yaw, v, a, w, None if prev is None else prev[0], None if prev is None else prev[1])
         self.prev_ego = (xy, yaw)
 
         objects = self._objects()
