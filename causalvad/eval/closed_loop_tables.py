@@ -87,8 +87,8 @@ def drive_planner(world_dir: Path, spec: str, seed: int, routes: int, inertia_ro
     frames = pdms_many(shifted, "val", planner, makers, perturbs, batch=batch)
     zero_shot = {label: aggregate_pdms(f) for label, f in frames.items()}
     return round_floats({"version": VERSION, "spec": spec, "seed": seed, "routes": routes, "inertia_routes": inertia_routes,
-                   "world": str(world_dir), "shift": SHIFT if shift is None else shift, "planner_record": record,
-                   "closed_loop": closed, "inertia": inertia, "zero_shot": zero_shot})
+                         "world": str(world_dir), "shift": SHIFT if shift is None else shift, "planner_record": record,
+                         "closed_loop": closed, "inertia": inertia, "zero_shot": zero_shot})
 
 
 def _matches(cached: dict, spec: str, routes: int, inertia_routes: int, world: Path, shift: dict | None) -> bool:

@@ -83,9 +83,8 @@ def train_sparse_family(preset: str, overrides, world: Path, out: Path, seeds: i
     for (seed, row), baseline in baselines.items():
         stage_log(f"seed {seed}: building {row}'s confounder dictionary", progress)
         dict_cfg = apply_overrides(bases[row], [f"scis.seed={seed}"])
-        tag = f"k{'-'.join(map(str, dict_cfg.scis.k))}-{dict_cfg.scis.algorithm}"
-        dictionary = dictionary_stage(baseline.run, world, out / "dictionaries" / f"{methods[row]}-{tag}-s{seed}.safetensors",
-                                      dict_cfg, progress)
+        path = out / "dictionaries" / f"{methods[row]}-{dict_cfg.scis.dictionary_tag}-s{seed}.safetensors"
+        dictionary = dictionary_stage(baseline.run, world, path, dict_cfg, progress)
         scis_name = f"{methods[row + ' + SCIS']}-s{seed}"
         causal_cfg = apply_overrides(bases[row], [f"train.seed={seed}", "scis.mode=both", f"scis.seed={seed}"])
         causal[(seed, row)] = TrainingJob(scis_name, causal_cfg, world, out / "runs" / scis_name, dictionary)

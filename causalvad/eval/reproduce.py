@@ -381,7 +381,7 @@ def _upstream_cell(results: list[dict]) -> dict:
 
 
 def _cost_table(cfg, evaluator: _Evaluator, runs: dict) -> dict:
-    from causalvad.engine.profile import parameter_counter, dummy_inputs, latency_ms
+    from causalvad.engine.profile import dummy_inputs, latency_ms, parameter_counter
 
     cost = {}
     inputs = dummy_inputs(cfg)
@@ -408,11 +408,11 @@ def _ablations(base_cfg, world: Path, out: Path, evaluator: _Evaluator, runs: di
     for mode, k, algorithm in dict.fromkeys(variants.values()):
         if (mode, tuple(k), algorithm) == ("both", *DEFAULT_DICTIONARY):
             continue
-        tag = f"k{'-'.join(map(str, k))}-{algorithm}"
+        variant = [f"scis.k=[{','.join(map(str, k))}]", f"scis.algorithm={algorithm}", f"scis.mode={mode}"]
+        tag = apply_overrides(base_cfg, variant).scis.dictionary_tag
         name, items = trained.setdefault((mode, tuple(k), algorithm), (f"ablation-{mode}-{tag}", []))
         for seed, vad in runs["VAD"]:
-            cfg = apply_overrides(base_cfg, [f"scis.k=[{','.join(map(str, k))}]", f"scis.algorithm={algorithm}",
-                                             f"scis.seed={seed}", f"scis.mode={mode}", f"train.seed={seed}"])
+            cfg = apply_overrides(base_cfg, [*variant, f"scis.seed={seed}", f"train.seed={seed}"])
             dictionary = _dictionary_stage(vad, world, out / "dictionaries" / f"{tag}-s{seed}.safetensors", cfg, progress)
             jobs.append(TrainingJob(f"{name}-s{seed}", cfg, world, out / "runs" / f"{name}-s{seed}", dictionary))
             items.append((seed, jobs[-1].run))

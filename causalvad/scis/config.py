@@ -146,6 +146,11 @@ class SCISConfig:
             raise ConfigError(f"config key 'scis.idm_hidden' is {self.idm_hidden}; expected a positive integer or null (= embedding width)")
 
     @property
+    def dictionary_tag(self) -> str:
+        """The dictionary's part of its file names: sizes and algorithm, e.g. ``k10-3-6-kmeans++``."""
+        return f"k{'-'.join(map(str, self.k))}-{self.algorithm}"
+
+    @property
     def uses_pdm(self) -> bool:
         return self.mode in ("pdm", "both")
 

@@ -96,4 +96,4 @@ def run_inertia(world, planner_spec, data_dir=None, routes: int = 10, perturb=No
                         "rc": rec["rc"], "infractions": rec["infractions"]})
     started = [r["time_to_start_s"] for r in records if r["time_to_start_s"] is not None]
     return round_floats({"num_routes": routes, "start_rate": float(np.mean([r["started_within_3s"] for r in records])),
-                   "mean_time_to_start_s": float(np.mean(started)) if started else None, "routes": records})
+                         "mean_time_to_start_s": float(np.mean(started)) if started else None, "routes": records})
