@@ -106,7 +106,12 @@ def stage_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("cross")
     world = out / "world"
     generate_world(world, world_preset("smoke"), progress=False)
-    vad_runs = reproduce._vad_runs(run_preset("smoke", OVERRIDES), world, out, 1, progress=False)
+    base_cfg = run_preset("smoke", OVERRIDES)
+    vads = reproduce._vad_jobs(base_cfg, world, out, 1)
+    train_side_by_side(vads, 1, 1, progress=False)
+    causal_jobs = reproduce._causal_jobs(base_cfg, world, out, vads, progress=False)
+    train_side_by_side(causal_jobs, 1, 1, progress=False)
+    vad_runs = {"VAD": reproduce._seed_runs(vads), "CausalVAD": reproduce._seed_runs(causal_jobs)}
 
     def run():
         evaluator = reproduce._Evaluator(out, world, progress=False)

@@ -155,3 +155,26 @@ def test_closed_loop_adds_its_tables(smoke_run, tmp_path):
     assert (out / "drive").is_dir() and any((out / "drive").glob("*.json"))
     text = report.read_text()
     assert "## Closed loop" in text and "## Zero-shot" in text
+
+
+def test_dictionary_files_are_named_for_the_sizes_they_were_built_with(tmp_path):
+    """A `scis.k` override must not land in a file named for the default sizes."""
+    from causalvad.config import apply_overrides, run_preset
+    from causalvad.eval.reproduce import dictionary_path
+
+    default = run_preset("smoke", ["scis.seed=2"])
+    assert dictionary_path(tmp_path, default) == tmp_path / "dictionaries" / "k10-3-6-kmeans++-s2.safetensors"
+    other = apply_overrides(default, ["scis.k=[5,3,6]", "scis.algorithm=kmedoids"])
+    assert dictionary_path(tmp_path, other).name == "k5-3-6-kmedoids-s2.safetensors"
+
+
+def test_the_ablation_row_that_reuses_causalvad_follows_the_base_config():
+    from causalvad.config import apply_overrides, run_preset
+    from causalvad.eval.reproduce import is_causalvad_variant
+
+    default = run_preset("smoke", [])
+    assert is_causalvad_variant(default, "both", (10, 3, 6), "kmeans++")
+    assert not is_causalvad_variant(default, "pdm", (10, 3, 6), "kmeans++")
+    small = apply_overrides(default, ["scis.k=[5,3,6]"])
+    assert not is_causalvad_variant(small, "both", (10, 3, 6), "kmeans++")  # trained as an ablation of its own
+    assert is_causalvad_variant(small, "both", [5, 3, 6], "kmeans++")

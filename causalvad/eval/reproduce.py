@@ -65,6 +65,12 @@ def final_checkpoint(run: Path) -> Path:
     return Path(run) / "last.pt"
 
 
+def dictionary_path(out: Path, cfg) -> Path:
+    """Where ``reproduce`` keeps the dictionary that ``cfg``'s SCIS settings build:
+    OUT/dictionaries/k10-3-6-kmeans++-s0.safetensors (sizes, algorithm, seed)."""
+    return out / "dictionaries" / f"{cfg.scis.dictionary_tag}-s{cfg.scis.seed}.safetensors"
+
+
 def _dictionary_stage(baseline_run: Path, world: Path, path: Path, cfg, progress: bool) -> Path:
     from causalvad.scis.pipeline import build_dictionary_from_checkpoint
 
@@ -156,19 +162,10 @@ def _causal_jobs(base_cfg, world: Path, out: Path, vads: list[TrainingJob], prog
     for seed, vad in enumerate(vads):
         _log(f"seed {seed}: building the confounder dictionary", progress)
         dict_cfg = apply_overrides(base_cfg, [f"scis.seed={seed}"])
-        dictionary = _dictionary_stage(vad.run, world, out / "dictionaries" / f"k10-3-6-kmeans++-s{seed}.safetensors", dict_cfg, progress)
+        dictionary = _dictionary_stage(vad.run, world, dictionary_path(out, dict_cfg), dict_cfg, progress)
         causal_cfg = apply_overrides(base_cfg, [f"train.seed={seed}", "scis.mode=both", f"scis.seed={seed}"])
         causal_jobs.append(TrainingJob(f"causalvad-s{seed}", causal_cfg, world, out / "runs" / f"causalvad-s{seed}", dictionary))
     return causal_jobs
-
-
-def _vad_runs(base_cfg, world: Path, out: Path, seeds: int, progress: bool) -> dict[str, list[tuple[int, Path]]]:
-    """{"VAD": [(seed, run)], "CausalVAD": [...]}: per seed the baseline, its dictionary and CausalVAD from scratch."""
-    vads = _vad_jobs(base_cfg, world, out, seeds)
-    train_side_by_side(vads, 1, torch.get_num_threads(), progress, log=_log)
-    causal_jobs = _causal_jobs(base_cfg, world, out, vads, progress)
-    train_side_by_side(causal_jobs, 1, torch.get_num_threads(), progress, log=_log)
-    return {"VAD": _seed_runs(vads), "CausalVAD": _seed_runs(causal_jobs)}
 
 
 def _planning_tables(evaluator: _Evaluator, sources: dict, runs: dict) -> dict:
@@ -286,7 +283,7 @@ def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=Non
         tables["main"][method]["FPS"] = tables["cost"][method]["FPS"]
     if full:
         _log("ablations (--full)", progress)
-        tables.update(_ablations(base_cfg, world, out, evaluator, runs, seeds, train_jobs, progress))
+        tables.update(_ablations(base_cfg, world, out, evaluator, runs, train_jobs, progress))
 
     _log("the causal audit: paired interventions, event metrics, reliance", progress)
     extra = _audit_tables(out, world, oracle_world, preset, {**runs, **control}, seeds, progress)
@@ -394,7 +391,13 @@ def _cost_table(cfg, evaluator: _Evaluator, runs: dict) -> dict:
     return cost
 
 
-def _ablations(base_cfg, world: Path, out: Path, evaluator: _Evaluator, runs: dict, seeds: int, train_jobs,
+def is_causalvad_variant(base_cfg, mode: str, k, algorithm: str) -> bool:
+    """Whether an ablation variant is the CausalVAD that ``reproduce`` trains anyway (both modules,
+    the base config's dictionary sizes and algorithm), so its row reuses those runs."""
+    return (mode, tuple(k), algorithm) == ("both", tuple(base_cfg.scis.k), base_cfg.scis.algorithm)
+
+
+def _ablations(base_cfg, world: Path, out: Path, evaluator: _Evaluator, runs: dict, train_jobs,
                progress: bool) -> dict:
     """PDM/IDM, dictionary sizes and clustering algorithms; each a CausalVAD trained from scratch
     (all of them through ``train_jobs``, side by side under ``--jobs``, once their dictionaries exist)."""
@@ -406,14 +409,14 @@ def _ablations(base_cfg, world: Path, out: Path, evaluator: _Evaluator, runs: di
     trained: dict = {}  # (mode, k, algorithm) -> (name, [(seed, run)]); the default variant is CausalVAD itself
     jobs: list[TrainingJob] = []
     for mode, k, algorithm in dict.fromkeys(variants.values()):
-        if (mode, tuple(k), algorithm) == ("both", *DEFAULT_DICTIONARY):
+        if is_causalvad_variant(base_cfg, mode, k, algorithm):
             continue
         variant = [f"scis.k=[{','.join(map(str, k))}]", f"scis.algorithm={algorithm}", f"scis.mode={mode}"]
         tag = apply_overrides(base_cfg, variant).scis.dictionary_tag
         name, items = trained.setdefault((mode, tuple(k), algorithm), (f"ablation-{mode}-{tag}", []))
         for seed, vad in runs["VAD"]:
             cfg = apply_overrides(base_cfg, [*variant, f"scis.seed={seed}", f"train.seed={seed}"])
-            dictionary = _dictionary_stage(vad, world, out / "dictionaries" / f"{tag}-s{seed}.safetensors", cfg, progress)
+            dictionary = _dictionary_stage(vad, world, dictionary_path(out, cfg), cfg, progress)
             jobs.append(TrainingJob(f"{name}-s{seed}", cfg, world, out / "runs" / f"{name}-s{seed}", dictionary))
             items.append((seed, jobs[-1].run))
     train_jobs(jobs)
