@@ -8,11 +8,13 @@ Read in this order:
   estimands.py   which per-frame arrays make which metric (shared by one audit and the comparison)
   reliance.py    plan displacement when a planning site's queries are swapped or zeroed, or the
                  ego velocity is zeroed; the model is reached only through ``model.sites``
+  agent_use.py   does the planner attend to (and use) the true agents? attention share, removal
+  mediation.py   which planning site (agents / map) carries the plan's response to an intervention
   planners.py    a trained run (its last.pt), constant-velocity, ego-mlp or the expert
   run.py         ``run_audit``: everything above on one world and one planner; AUDIT.json + .npz
   compare.py     ``compare_audits``: planners x seeds, mean +- std and paired-difference intervals
   figure.py      the audit figure (causal response error, spurious sensitivity, event score)
-  commands.py    ``causalvad audit``
+  commands.py    ``causalvad audit``; agent_use_command.py ``causalvad agent-use``
 
 Imports point down: this package reads eval/, engine/, data/, model/ and world/; only the CLI and
 ``eval/reproduce.py`` import it.

@@ -18,6 +18,8 @@ def add_agent_use_command(sub) -> None:
     p.add_argument("--data", required=True, help="world store folder")
     p.add_argument("--splits", nargs="+", default=["val", "cf_midblock_brake"], help="splits to diagnose (default: val cf_midblock_brake)")
     p.add_argument("--limit", type=int, default=0, help="first N frames of each split (0 = all)")
+    p.add_argument("--pairs", default=None, help="paired-intervention folder (causalvad interventions): add the site mediation of each")
+    p.add_argument("--interventions", nargs="+", default=None, help="with --pairs: these interventions only (default: all)")
     p.add_argument("--max-dist", type=float, default=2.0, help="m: centre distance within which a prediction matches a GT agent")
     p.add_argument("--out", default=None, help="JSON file for the summaries")
     p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap")
@@ -38,6 +40,48 @@ def format_agent_use(name: str, summaries: dict) -> str:
     return "\n".join(lines)
 
 
+def format_mediation(name: str, summaries: dict, kinds: dict) -> str:
+    from causalvad.audit.compare import fmt_number
+    from causalvad.audit.mediation import MEDIATION_KEYS
+
+    lines = [f"which planning site carries the response of {name} to each intervention (m; carried_by: share of the "
+             "response gone when that site is held at the factual arm; mean [95 % pair-bootstrap interval])",
+             f"{'intervention':<22}{'kind':>9}{'pairs':>7}" + "".join(f"{c:>26}" for c in MEDIATION_KEYS)]
+    for intervention, s in summaries.items():
+        cells = "".join(f"{fmt_number(s[c]['value'])} [{fmt_number(s[c]['ci'][0])}, {fmt_number(s[c]['ci'][1])}]".rjust(26)
+                        for c in MEDIATION_KEYS)
+        lines.append(f"{intervention:<22}{kinds[intervention]:>9}{s['pairs']:>7}{cells}")
+    return "\n".join(lines)
+
+
+def _intervention_kinds(pairs_dir, names) -> dict:
+    """{intervention: kind} of ``names`` (None: every intervention of ``pairs_dir``), checked before any work."""
+    from causalvad.audit.pair_store import list_interventions
+
+    if pairs_dir is None:
+        if names:
+            raise ValueError("--interventions needs --pairs (the paired-intervention folder)")
+        return {}
+    available = {i.name: i.kind for i in list_interventions(pairs_dir)}
+    unknown = [n for n in names or () if n not in available]
+    if unknown:
+        raise ValueError(f"--interventions {' '.join(unknown)}: not in {pairs_dir} (it holds {', '.join(available)})")
+    return {n: available[n] for n in (names or available)}
+
+
+def _mediation(model, pairs_dir, kinds: dict, seed: int, progress: bool) -> dict:
+    """{intervention: summarize_mediation(...)} for each intervention of ``kinds``."""
+    from causalvad.audit.mediation import site_mediation, summarize_mediation
+    from causalvad.data.store import open_store
+    from pathlib import Path
+
+    summaries = {}
+    for name in kinds:
+        arrays = site_mediation(model, open_store(pairs_dir, name), str(Path(pairs_dir) / name), progress=progress)
+        summaries[name] = summarize_mediation(arrays, seed=seed)
+    return summaries
+
+
 def _cmd_agent_use(args) -> int:
     import json
 
@@ -50,6 +94,7 @@ def _cmd_agent_use(args) -> int:
 
     if args.max_dist <= 0:
         raise ValueError(f"--max-dist is {args.max_dist}; expected a distance > 0 (m)")
+    kinds = _intervention_kinds(args.pairs, args.interventions)
     checkpoint = Path(args.checkpoint)
     checkpoint = checkpoint / "last.pt" if checkpoint.is_dir() else checkpoint
     model, _, _ = load_trained(checkpoint, device=args.device)
@@ -58,7 +103,12 @@ def _cmd_agent_use(args) -> int:
         arrays = agent_use(model, open_store(args.data, split), limit=args.limit, max_dist_m=args.max_dist, progress=not args.quiet)
         summaries[split] = summarize_agent_use(arrays, seed=args.seed)
     print(format_agent_use(str(checkpoint), summaries))
+    result = {"checkpoint": str(checkpoint), "splits": summaries}
+    if kinds:
+        result["mediation"] = _mediation(model, args.pairs, kinds, args.seed, not args.quiet)
+        result["intervention_kinds"] = kinds
+        print(format_mediation(str(checkpoint), result["mediation"], kinds))
     if args.out:
-        atomic_write_text(args.out, json.dumps({"checkpoint": str(checkpoint), "splits": summaries}, indent=1))
+        atomic_write_text(args.out, json.dumps(result, indent=1))
         print(f"wrote {args.out}")
     return 0
