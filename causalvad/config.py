@@ -268,12 +268,26 @@ def run_preset(name: str, overrides: typing.Iterable[str] = ()) -> RunConfig:
     return apply_overrides(cfg, overrides)
 
 
+# Fields whose default changed after runs were saved without them: such a run was trained with
+# the value here, so it loads with it, not with today's default.
+PREDATED_DEFAULTS = {("model", "planning_map_keys"): "polyline"}
+
+
+def saved_run_config(data: dict) -> RunConfig:
+    """A saved run config (config.yaml, a checkpoint's 'config'): the preset's defaults, then
+    ``PREDATED_DEFAULTS`` for the fields it predates, then every saved value over them."""
+    base = run_preset(data.get("preset", "nano"))
+    for (section, name), value in PREDATED_DEFAULTS.items():
+        if name not in (data.get(section) or {}):
+            base = dataclasses.replace(base, **{section: dataclasses.replace(getattr(base, section), **{name: value})})
+    return from_dict(RunConfig, data, base=base)
+
+
 def load_run_config(path) -> RunConfig:
-    """Read a run's config.yaml: the preset's defaults, then every saved value over them."""
+    """Read a run's config.yaml (``saved_run_config``)."""
     path = Path(path)
     data = _read_yaml(path)
-    base = run_preset(data.get("preset", "nano"))
     try:
-        return from_dict(RunConfig, data, base=base)
+        return saved_run_config(data)
     except ConfigError as e:
         raise ConfigError(f"{path}: {e}") from None

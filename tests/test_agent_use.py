@@ -139,3 +139,42 @@ def test_motion_map_attention_per_agent_equals_one_query_at_a_time():
                                      agent_xy[:, agent:agent + 1], points, scores)
             alone.append(single[:, i % motion.k:i % motion.k + 1])
     assert torch.allclose(batched, torch.cat(alone, 1), atol=1e-5)
+
+
+def test_planning_keys_a_map_element_by_its_point_nearest_the_ego_as_vad():
+    """VAD's ego_map_pos_mlp: only the nearest point places a map key (its own MLP); the polyline
+    variant reads every point."""
+    batch = toy_batch(1)
+    agents, xy = torch.randn(1, 16, 32), torch.rand(1, 16, 2)
+    elements = torch.randn(1, 8, 32)
+    points = torch.linspace(0.55, 0.95, 20)[None, None, :, None].expand(1, 8, 20, 2).clone()  # point 0 nearest the ego
+    far = points.clone()
+    # element 0 alone changes (a shift shared by every key would not move the softmax)
+    far[:, 0, -1] = torch.tensor([0.1, 0.9])  # its last point moves, still farther from the ego than point 0
+    near = points.clone()
+    near[:, 0, 0] = torch.tensor([0.52, 0.5])
+
+    def plan(model, pts):
+        with torch.no_grad():
+            return model.planning(agents, xy, elements, pts, batch.inputs.command, batch.inputs.ego_status.float()).plan
+
+    vad = _model()
+    assert vad.planning.map_keys == "nearest_point" and not hasattr(vad.planning, "polyline")
+    assert torch.equal(plan(vad, points), plan(vad, far))
+    assert not torch.allclose(plan(vad, points), plan(vad, near), atol=1e-5)
+    ours = _model(planning_map_keys="polyline")
+    assert not torch.allclose(plan(ours, points), plan(ours, far), atol=1e-5)
+    with pytest.raises(ValueError, match="planning_map_keys is 'nope'"):
+        with_changes(model_preset("smoke"), planning_map_keys="nope")
+
+
+def test_a_run_saved_before_planning_map_keys_loads_with_the_polyline_keys_it_was_trained_with():
+    from causalvad.config import run_preset, saved_run_config, to_dict
+
+    saved = to_dict(run_preset("nano"))
+    assert saved["model"]["planning_map_keys"] == "nearest_point"
+    assert saved_run_config(saved).model.planning_map_keys == "nearest_point"
+    del saved["model"]["planning_map_keys"]
+    assert saved_run_config(saved).model.planning_map_keys == "polyline"
+    saved["model"]["planning_map_keys"] = "polyline"
+    assert saved_run_config(saved).model.planning_map_keys == "polyline"

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from causalvad.atomic import atomic_path
-from causalvad.config import RunConfig, from_dict, run_preset
+from causalvad.config import RunConfig, saved_run_config
 from causalvad.data.dataset import sequential_batches
 from causalvad.data.store import frame_count
 from causalvad.engine.build import build_model
@@ -34,7 +34,7 @@ REQUIRED_PREDICTION_FIELDS = ("token", "plan")
 def config_from_checkpoint(state: dict) -> RunConfig:
     saved = state["config"]
     try:
-        return from_dict(RunConfig, saved, base=run_preset(saved.get("preset", "nano")))
+        return saved_run_config(saved)
     except ValueError as e:
         raise CheckpointError(f"checkpoint {state.get('path')}: its field 'config' does not fit this version: {e}") from None
 

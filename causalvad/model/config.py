@@ -216,6 +216,8 @@ class ModelConfig:
     # can mask every key)
     planning_query_threshold: float = 0.0
     planning_null_token: bool = False
+    # the map keys' position in planning (planning.py): "nearest_point" (VAD) | "polyline"
+    planning_map_keys: str = "nearest_point"
     # which map elements motion reads (motion.py): "near_confident" (VAD) | "all"
     motion_map_keys: str = "near_confident"
     motion_map_threshold: float = 0.5
@@ -258,6 +260,8 @@ class ModelConfig:
                              "above the threshold would leave the ego query nothing to attend to)")
         if self.motion_map_keys not in ("near_confident", "all"):
             raise ValueError(f"ModelConfig.motion_map_keys is {self.motion_map_keys!r}; expected 'near_confident' or 'all'")
+        if self.planning_map_keys not in ("nearest_point", "polyline"):
+            raise ValueError(f"ModelConfig.planning_map_keys is {self.planning_map_keys!r}; expected 'nearest_point' or 'polyline'")
         if self.loss.trajectory_target not in ("offsets", "positions"):
             raise ValueError(f"LossConfig.trajectory_target is {self.loss.trajectory_target!r}; expected 'offsets' or 'positions'")
         if self.backbone_weights and (self.bev_encoder != "camera" or self.backbone != "resnet50"):

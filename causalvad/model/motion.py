@@ -40,6 +40,12 @@ def point_mlp(in_dim: int, dim: int) -> nn.Sequential:
     return nn.Sequential(nn.Linear(in_dim, dim), nn.ReLU(inplace=True), nn.Linear(dim, dim))
 
 
+def nearest_point(points: torch.Tensor) -> torch.Tensor:
+    """(B,M,P,2) normalised polyline points -> (B,M,2) each element's point nearest the ego (0.5, 0.5)."""
+    nearest = (points - points.new_tensor([0.5, 0.5])).norm(dim=-1).argmin(-1)
+    return points.gather(2, nearest[..., None, None].expand(-1, -1, 1, 2)).squeeze(2)
+
+
 class PolylineEncoder(nn.Module):
     """points (B,M,P,2) normalised -> (B,M,D): per-point MLP, max over the P points."""
 
@@ -139,10 +145,7 @@ class MotionDecoder(nn.Module):
         K modes of an agent share those keys, so attention runs per agent with K queries."""
         b, m, d = map_elements.shape
         q = agent_xy.shape[1]
-        ego = map_points.new_tensor([0.5, 0.5])
-        nearest = (map_points - ego).norm(dim=-1).argmin(-1)  # (B,M)
-        element_xy = map_points.gather(2, nearest[..., None, None].expand(-1, -1, 1, 2)).squeeze(2)  # (B,M,2)
-        rel = element_xy[:, None] - agent_xy[:, :, None]  # (B,Q,M,2) normalised, relative to the agent
+        rel = nearest_point(map_points)[:, None] - agent_xy[:, :, None]  # (B,Q,M,2) normalised, relative to the agent
         ignore = (rel.norm(dim=-1) > self.map_distance) | (map_scores <= self.map_threshold)[:, None]  # (B,Q,M)
         key_xy = torch.cat([rel, rel.new_ones(b, q, 1, 2)], 2)  # (B,Q,M+1,2) the null key at (1, 1)
         keys = torch.cat([map_elements, map_elements.new_zeros(b, 1, d)], 1)  # (B,M+1,D)

@@ -3,8 +3,13 @@ then ego-map cross-attention over all map elements (each a post-norm transformer
 FFN, as VAD chains them); [ego-agent feature, ego-map feature] (2D) -> MLP -> 3 commands x 6
 steps x 2 offsets (metres). Positions are the cumulated offsets; the command picks the head.
 
-Ego position embedding: the agents' position MLP at the ego origin (x=0, y=0 -> normalised
-(0.5, 0.5)). With ``ego_status = "can_bus_planner"`` the 5-d ego status is concatenated to the
+Key positions (``planning_map_keys``): an agent's is a position MLP of its detected centre; a map
+element's, by default as VAD (``"nearest_point"``), a second position MLP (VAD's ``ego_map_pos_mlp``)
+of the element's point nearest the ego; ``"polyline"`` (our earlier variant) encodes all its points
+with a polyline encoder (a per-point MLP max-pooled, as in motion). The ego's position embedding in
+each layer is that layer's position MLP at the ego origin (x=0, y=0 -> normalised (0.5, 0.5)).
+Deviation: VAD's code embeds the ego at normalised (0, 0), a corner of the BEV, and takes "nearest"
+from there; we take the ego itself, as motion does. With ``ego_status = "can_bus_planner"`` the 5-d ego status is concatenated to the
 2D feature before the MLP (the leak that makes an AD-MLP shortcut possible).
 The heads' attention weights (averaged over heads) are returned for inspection.
 
@@ -24,7 +29,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from causalvad.model.motion import AttentionLayer, PolylineEncoder, point_mlp
+from causalvad.model.motion import AttentionLayer, PolylineEncoder, nearest_point, point_mlp
 
 
 @dataclass
@@ -44,7 +49,11 @@ class PlanningDecoder(nn.Module):
         self.use_ego_status = cfg.ego_status == "can_bus_planner"
         self.ego_query = nn.Embedding(1, d)
         self.pos = point_mlp(2, d)
-        self.polyline = PolylineEncoder(d)
+        self.map_keys = cfg.planning_map_keys
+        if self.map_keys == "nearest_point":
+            self.map_pos = point_mlp(2, d)
+        else:
+            self.polyline = PolylineEncoder(d)
         self.ego_agent = AttentionLayer(d, cfg.num_heads, cfg.ffn_dim, cfg.dropout)
         self.ego_map = AttentionLayer(d, cfg.num_heads, cfg.ffn_dim, cfg.dropout)
         self.threshold = cfg.planning_query_threshold
@@ -54,14 +63,15 @@ class PlanningDecoder(nn.Module):
             nn.Linear(in_dim, 2 * d), nn.ReLU(inplace=True), nn.Linear(2 * d, 2 * d), nn.ReLU(inplace=True), nn.Linear(2 * d, self.c * self.t * 2)
         )
 
-    def _keys(self, queries, key_pos, scores):
+    def _keys(self, queries, key_pos, scores, pos_mlp):
         """Queries (B,N,D), their position embedding (B,N,D), scores (B,N) or None -> (keys, key
-        pos, key padding mask (B,N[+1]) or None) with VAD's selection and null token."""
+        pos, key padding mask (B,N[+1]) or None) with VAD's selection and null token (placed by
+        ``pos_mlp``, the layer's position MLP)."""
         mask = None if scores is None or self.threshold <= 0.0 else scores <= self.threshold
         if self.null_token:
             b = queries.shape[0]
             queries = torch.cat([queries, queries.new_zeros(b, 1, queries.shape[-1])], 1)
-            key_pos = torch.cat([key_pos, self.pos(queries.new_ones(b, 1, 2))], 1)
+            key_pos = torch.cat([key_pos, pos_mlp(queries.new_ones(b, 1, 2))], 1)
             if mask is not None:
                 mask = torch.cat([mask, mask.new_zeros(b, 1)], 1)
         return queries, key_pos, mask
@@ -73,9 +83,13 @@ class PlanningDecoder(nn.Module):
         b, q, m = agents.shape[0], agents.shape[1], map_elements.shape[1]
         ego = self.ego_query.weight[None].expand(b, -1, -1)
         ego_pos = self.pos(agents.new_full((b, 1, 2), 0.5))
-        keys, key_pos, mask = self._keys(agents, self.pos(agent_xy), agent_scores)
+        keys, key_pos, mask = self._keys(agents, self.pos(agent_xy), agent_scores, self.pos)
         ego_a, w_a = self.ego_agent(ego, keys, keys, ego_pos, key_pos, need_weights=True, key_padding_mask=mask)
-        keys, key_pos, mask = self._keys(map_elements, self.polyline(map_points), map_scores)
+        if self.map_keys == "nearest_point":
+            ego_pos = self.map_pos(agents.new_full((b, 1, 2), 0.5))
+            keys, key_pos, mask = self._keys(map_elements, self.map_pos(nearest_point(map_points)), map_scores, self.map_pos)
+        else:
+            keys, key_pos, mask = self._keys(map_elements, self.polyline(map_points), map_scores, self.pos)
         ego_m, w_m = self.ego_map(ego_a, keys, keys, ego_pos, key_pos, need_weights=True, key_padding_mask=mask)
         w_a, w_m = w_a[..., :q], w_m[..., :m]
         feats = [ego_a[:, 0], ego_m[:, 0]]
