@@ -305,3 +305,15 @@ def test_world_stats_arithmetic_on_a_hand_made_store(tmp_path):
     }
     for key, value in expected.items():
         assert s[key] == pytest.approx(value, abs=1e-12), key
+
+
+def test_the_agent_cause_share_of_braking_by_hand():
+    """Decelerating frames 0-2: a braking lead, nothing, a crossing pedestrian; frame 3 has a cut-in
+    but does not decelerate: 2 of the 3 decelerating frames have an agent cause."""
+    from causalvad.world.stats import split_stats
+
+    flags = [{"decelerating": True, "lead_braking": True}, {"decelerating": True},
+             {"decelerating": True, "crossing_pedestrian": True}, {"decelerating": False, "cut_in": True}]
+    data = {"context": flags, "command": np.full(4, 2), "scene": ["a"] * 4, "labels": np.zeros(0, np.int64),
+            "ego_status": np.zeros((4, 5)), "ego_future": np.zeros((4, 6, 2))}
+    assert split_stats(data)["p_agent_cause_given_decel"] == pytest.approx(2 / 3)

@@ -20,6 +20,9 @@ nothing to condition on is None.
   scene_p_cones_given_barriers, scene_p_cones_given_no_barriers: scene-level
   cut_in_rate, jaywalk_rate, lead_braking_rate, crossing_traffic_rate, construction_rate
   decel_rate: share of decelerating frames
+  p_agent_cause_given_decel: share of decelerating frames with an agent cause present (a braking
+    lead, a cut-in, a jaywalker, a crossing pedestrian or crossing traffic): what agents could
+    explain of the braking
   mean_abs_speed_change (m/s): mean |speed(t+3 s) - speed(t)|               (ego inertia)
   p_speed_change_midblock: share of frames on straight routes of straight or curved roads
     whose speed changes by more than 1 m/s within the 3 s future           (ego inertia)
@@ -59,6 +62,7 @@ ROWS = (
     ("scene_p_cones_given_barriers", "{:.3f}"), ("scene_p_cones_given_no_barriers", "{:.3f}"),
     ("cut_in_rate", "{:.3f}"), ("jaywalk_rate", "{:.3f}"), ("lead_braking_rate", "{:.3f}"),
     ("crossing_traffic_rate", "{:.3f}"), ("construction_rate", "{:.3f}"), ("decel_rate", "{:.3f}"),
+    ("p_agent_cause_given_decel", "{:.3f}"),
     ("mean_abs_speed_change", "{:.3f}"), ("p_speed_change_midblock", "{:.3f}"), ("cv_error_3s", "{:.3f}"),
     ("intersection_rate", "{:.3f}"), ("crosswalk_rate", "{:.3f}"), ("pedestrian_rate", "{:.3f}"),
     ("barriers_rate", "{:.3f}"), ("cones_rate", "{:.3f}"),
@@ -98,6 +102,9 @@ def _rate(values: np.ndarray, given: np.ndarray | None = None):
     if given is not None:
         values = values[given]
     return float(values.mean()) if len(values) else None
+
+
+AGENT_CAUSES = ("lead_braking", "cut_in", "jaywalk", "crossing_pedestrian", "crossing_traffic")  # frame context flags
 
 
 def split_stats(data: dict) -> dict:
@@ -155,6 +162,7 @@ def split_stats(data: dict) -> dict:
         "cut_in_rate": _rate(flag("cut_in")), "jaywalk_rate": _rate(flag("jaywalk")),
         "lead_braking_rate": _rate(flag("lead_braking")), "crossing_traffic_rate": _rate(flag("crossing_traffic")),
         "construction_rate": _rate(flag("construction")), "decel_rate": _rate(decel),
+        "p_agent_cause_given_decel": _rate(np.logical_or.reduce([flag(k) for k in AGENT_CAUSES]), decel),
         "mean_abs_speed_change": float(np.abs(speed_change).mean()),
         "p_speed_change_midblock": _rate(speed_changed, midblock), "cv_error_3s": float(cv_error.mean()),
         "intersection_rate": _rate(inter), "crosswalk_rate": _rate(cw), "pedestrian_rate": _rate(ped),
