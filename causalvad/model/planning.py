@@ -7,10 +7,12 @@ Key positions (``planning_map_keys``): an agent's is a position MLP of its detec
 element's, by default as VAD (``"nearest_point"``), a second position MLP (VAD's ``ego_map_pos_mlp``)
 of the element's point nearest the ego; ``"polyline"`` (our earlier variant) encodes all its points
 with a polyline encoder (a per-point MLP max-pooled, as in motion). The ego's position embedding in
-each layer is that layer's position MLP at the ego origin (x=0, y=0 -> normalised (0.5, 0.5)).
-Deviation: VAD's code embeds the ego at normalised (0, 0), a corner of the BEV, and takes "nearest"
-from there; we take the ego itself, as motion does. With ``ego_status = "can_bus_planner"`` the 5-d ego status is concatenated to the
-2D feature before the MLP (the leak that makes an AD-MLP shortcut possible).
+each layer is that layer's position MLP (with polyline keys: the agents') at the ego origin (x=0,
+y=0 -> normalised (0.5, 0.5)). Deviation: VAD's code embeds the ego at normalised (0, 0), a corner
+of the BEV, and takes "nearest" from there; we take the ego itself, as motion does.
+
+With ``ego_status = "can_bus_planner"`` the 5-d ego status is concatenated to the 2D feature
+before the MLP (the leak that makes an AD-MLP shortcut possible).
 The heads' attention weights (averaged over heads) are returned for inspection.
 
 Which keys the ego query may read (VAD's ``select_and_pad_query``): agents and map elements whose
