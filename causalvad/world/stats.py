@@ -118,11 +118,12 @@ def split_stats(data: dict) -> dict:
 
     command = data["command"]
     decel, inter = flag("decelerating"), flag("intersection")
+    cause = {key: flag(key) for key in AGENT_CAUSES}
     ped, cw = flag("pedestrian"), flag("crosswalk")
     cones, barriers = flag("cones"), flag("barriers")
     speed_change = np.array([float(c.get("speed_change", 0.0)) for c in ctx])
     straight = command == 2
-    brake_event = flag("lead_braking") | flag("crossing_traffic")
+    brake_event = cause["lead_braking"] | cause["crossing_traffic"]
     # The scene's route goes straight (turning itself slows the expert down, also in frames
     # whose 3 s future does not reach the turn yet).
     route_straight = np.array([c.get("maneuver", "straight") == "straight" for c in ctx]) & straight
@@ -159,10 +160,10 @@ def split_stats(data: dict) -> dict:
         "scene_p_ped_given_crosswalk": _rate(s_ped, s_cw), "scene_p_ped_given_no_crosswalk": _rate(s_ped, ~s_cw),
         "p_cones_given_barriers": _rate(cones, barriers), "p_cones_given_no_barriers": _rate(cones, ~barriers),
         "scene_p_cones_given_barriers": _rate(s_cones, s_barriers), "scene_p_cones_given_no_barriers": _rate(s_cones, ~s_barriers),
-        "cut_in_rate": _rate(flag("cut_in")), "jaywalk_rate": _rate(flag("jaywalk")),
-        "lead_braking_rate": _rate(flag("lead_braking")), "crossing_traffic_rate": _rate(flag("crossing_traffic")),
+        "cut_in_rate": _rate(cause["cut_in"]), "jaywalk_rate": _rate(cause["jaywalk"]),
+        "lead_braking_rate": _rate(cause["lead_braking"]), "crossing_traffic_rate": _rate(cause["crossing_traffic"]),
         "construction_rate": _rate(flag("construction")), "decel_rate": _rate(decel),
-        "p_agent_cause_given_decel": _rate(np.logical_or.reduce([flag(k) for k in AGENT_CAUSES]), decel),
+        "p_agent_cause_given_decel": _rate(np.logical_or.reduce(list(cause.values())), decel),
         "mean_abs_speed_change": float(np.abs(speed_change).mean()),
         "p_speed_change_midblock": _rate(speed_changed, midblock), "cv_error_3s": float(cv_error.mean()),
         "intersection_rate": _rate(inter), "crosswalk_rate": _rate(cw), "pedestrian_rate": _rate(ped),
