@@ -16,6 +16,6 @@ Read in this order:
   figure.py      the audit figure (causal response error, spurious sensitivity, event score)
   commands.py    ``causalvad audit``; agent_use_command.py ``causalvad agent-use``
 
-Imports point down: this package reads eval/, engine/, data/, model/ and world/; only the CLI and
-``eval/reproduce.py`` import it.
+Imports point down: this package reads eval/, engine/, data/, model/ and world/; the CLI, the
+reproduce stages of eval/ and the closed loop (sim/: its planners, `drive-compare`'s bootstrap) import it.
 """

@@ -31,19 +31,20 @@ def add_compare_command(sub) -> None:
     p.set_defaults(handler=_cmd_compare)
 
 
-def parse_planners(items: list[str]) -> dict[str, list[Path]]:
-    """['NAME=a.json,b.json', ...] -> {NAME: [a.json, b.json]}; every file must exist."""
+def parse_planners(items: list[str], kind: str = "AUDIT", writer: str = "causalvad audit --out") -> dict[str, list[Path]]:
+    """['NAME=a.json,b.json', ...] -> {NAME: [a.json, b.json]}; every file must exist
+    (``kind`` and ``writer`` name the files and the command that writes them in errors)."""
     planners: dict[str, list[Path]] = {}
     for item in items:
         name, sep, files = item.partition("=")
         if not sep or not name.strip() or not files.strip():
-            raise ValueError(f"--planner {item!r}: expected NAME=AUDIT.json[,AUDIT.json...]")
+            raise ValueError(f"--planner {item!r}: expected NAME={kind}.json[,{kind}.json...]")
         if name in planners:
             raise ValueError(f"--planner {name!r} is given twice")
         paths = [Path(f.strip()) for f in files.split(",") if f.strip()]
         for path in paths:
             if not path.is_file():
-                raise FileNotFoundError(f"--planner {name}: audit file {path} does not exist (write it with `causalvad audit --out`)")
+                raise FileNotFoundError(f"--planner {name}: {kind} file {path} does not exist (write it with `{writer}`)")
         planners[name.strip()] = paths
     return planners
 

@@ -1,4 +1,4 @@
-"""`causalvad drive`: argument parsing (the world's closed loop, or highway-env with --sim)."""
+"""`causalvad drive` (the world's closed loop, or highway-env with --sim) and `causalvad drive-compare`: argument parsing."""
 
 from __future__ import annotations
 
@@ -45,6 +45,34 @@ def add_sim_commands(sub) -> None:
     p.add_argument("--out", required=True, help="DRIVE.json")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(handler=_cmd_drive)
+
+    from causalvad.sim import compare
+
+    p = sub.add_parser("drive-compare", help="compare planners' closed-loop runs on the same routes: intervals of the difference",
+                       description=compare.__doc__, formatter_class=__import__("argparse").RawDescriptionHelpFormatter)
+    p.add_argument("--planner", action="append", required=True, metavar="NAME=DRIVE.json[,DRIVE.json...]",
+                   help="a planner and its DRIVE.json files, one per seed (repeatable)")
+    p.add_argument("--reference", required=True, help="the planner every difference is taken against (e.g. VAD)")
+    p.add_argument("--bootstrap", type=int, default=2000, help="bootstrap replicates")
+    p.add_argument("--seed", type=int, default=0, help="bootstrap seed")
+    p.add_argument("--out", default=None, help="DRIVE_COMPARISON.json")
+    p.set_defaults(handler=_cmd_drive_compare)
+
+
+def _cmd_drive_compare(args) -> int:
+    import json
+
+    from causalvad.atomic import atomic_write_text
+    from causalvad.audit.compare_command import parse_planners
+    from causalvad.sim.compare import compare_drives, format_drive_comparison
+
+    planners = parse_planners(args.planner, kind="DRIVE", writer="causalvad drive --out")
+    result = compare_drives(planners, reference=args.reference, n_boot=args.bootstrap, seed=args.seed)
+    print(format_drive_comparison(result))
+    if args.out:
+        atomic_write_text(args.out, json.dumps(result, indent=1))
+        print(f"wrote {args.out}")
+    return 0
 
 
 def _cmd_drive(args) -> int:

@@ -1,0 +1,172 @@
+r"""Closed-loop runs of several planners on the same routes, compared with intervals: `causalvad drive-compare`.
+
+    causalvad drive-compare --reference VAD \
+        --planner VAD=d/vad-s0.json,d/vad-s1.json --planner CausalVAD=d/causalvad-s0.json,d/causalvad-s1.json \
+        --out DRIVE_COMPARISON.json
+
+A planner is one DRIVE.json per seed (`causalvad drive`), or the closed-loop table's cached
+``OUT/drive/NAME-sSEED.json`` (its ``closed_loop`` block is a DRIVE.json). Every file must hold the
+same routes in the same order (names), the same split, world seed, agents' mode, re-planning and
+PDMS rates: only then are the routes paired. An ego-velocity perturbation acts on what a planner
+reads, so it may differ (VAD=clean.json against "VAD ×0"=zero.json is a paired comparison); each
+planner's is reported.
+
+Per metric: each planner's value (the mean over its seeds of the value over routes), its 95 %
+bootstrap interval, and the paired difference to the reference with its interval. The bootstrap is
+``audit.estimate``'s: the routes are drawn once per replicate for every planner (they drove the
+same routes, so a route's difficulty cancels in the difference), and each planner draws its own
+seeds. With one seed per planner the interval holds no training noise: it says how much the
+routes could move the number, not the training.
+
+Metrics, as the closed-loop tables report them:
+* ``driving_score`` (0..100), ``route_completion``, ``success_rate``: means over routes;
+* ``collisions_per_route``: pedestrian, vehicle and static-object collisions per route;
+* ``pdms`` and its sub-scores: the mean over every scored key frame (NAVSIM averages frames), so
+  each route weighs by its frame count.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from causalvad.audit.estimate import DEFAULT_REPLICATES, Estimand, difference_interval, interval, ratio
+
+ROUTE_KEYS = ("split", "world_seed", "reactive", "replan_hz", "pdms_every_s")
+ROUTE_METRICS = ("driving_score", "route_completion", "success_rate", "collisions_per_route")
+PDMS_METRICS = ("pdms", "nc", "dac", "ttc", "ep", "comfort")
+COLLISIONS = ("collision_pedestrian", "collision_vehicle", "collision_static")
+
+
+def load_drive(path) -> dict:
+    """The DRIVE.json block of ``path`` (a DRIVE.json, or a closed-loop cache holding one under
+    ``closed_loop``); a clear error names the file and the field that is missing."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such DRIVE.json (write it with `causalvad drive --out`)")
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: not JSON ({e})") from None
+    drive = data.get("closed_loop", data) if isinstance(data, dict) else None
+    if not isinstance(drive, dict) or not isinstance(drive.get("routes"), list) or not drive["routes"]:
+        raise ValueError(f"{path}: field 'routes' missing or empty; expected a DRIVE.json from `causalvad drive`")
+    for i, route in enumerate(drive["routes"]):
+        for key in ("name", "ds", "rc", "success", "infractions"):
+            if key not in route:
+                raise ValueError(f"{path}: routes[{i}] lacks field {key!r}")
+    return drive
+
+
+def _route_signature(drive: dict) -> dict:
+    return {"routes": [r["name"] for r in drive["routes"]], **{k: drive.get(k) for k in ROUTE_KEYS}}
+
+
+def check_paired(drives: dict[str, list[tuple[Path, dict]]]) -> int:
+    """The number of routes every file shares; an error names the first file whose routes or
+    settings differ from the first file's, and the field."""
+    first_path, first = next(iter(drives.values()))[0]
+    want = _route_signature(first)
+    for entries in drives.values():
+        for path, drive in entries:
+            got = _route_signature(drive)
+            for key, value in want.items():
+                if got[key] != value:
+                    shown = "the route names or their order" if key == "routes" else f"{got[key]!r} (expected {value!r})"
+                    raise ValueError(f"{path}: field {key!r} differs from {first_path}: {shown}; "
+                                     "only runs on the same routes and settings are compared")
+    return len(want["routes"])
+
+
+def route_values(drive: dict) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Per route (R,) value and weight of every metric (weight: 1, or the route's PDMS frames)."""
+    routes = drive["routes"]
+    ones = np.ones(len(routes))
+    out = {"driving_score": (np.array([r["ds"] for r in routes], float), ones),
+           "route_completion": (np.array([r["rc"] for r in routes], float), ones),
+           "success_rate": (np.array([float(r["success"]) for r in routes]), ones),
+           "collisions_per_route": (np.array([sum(i["kind"] in COLLISIONS for i in r["infractions"]) for r in routes], float),
+                                    ones)}
+    frames = np.array([(r.get("pdms") or {}).get("num_frames", 0) for r in routes], float)
+    if frames.sum() > 0:
+        for key in PDMS_METRICS:
+            x = np.array([(r.get("pdms") or {}).get(key, np.nan) for r in routes], float)
+            out[key] = (np.where(frames > 0, x, np.nan), frames)
+    return out
+
+
+def _estimand(per_seed: list[dict], metric: str) -> Estimand | None:
+    if any(metric not in v for v in per_seed):
+        return None
+    x = np.stack([v[metric][0] for v in per_seed])
+    w = np.stack([v[metric][1] for v in per_seed])
+    return ratio(x, w)
+
+
+def compare_drives(planners: dict[str, list], reference: str, n_boot: int = DEFAULT_REPLICATES, seed: int = 0) -> dict:
+    """``planners``: name -> DRIVE.json paths (one per seed). Returns {'routes', 'reference',
+    'planners': {name: {'seeds', 'files', 'perturb', 'metrics': {metric: interval (+ 'difference' for a
+    non-reference planner)}}}}."""
+    if reference not in planners:
+        raise ValueError(f"--reference {reference!r} is not among the planners ({', '.join(planners)})")
+    drives = {name: [(Path(p), load_drive(p)) for p in paths] for name, paths in planners.items()}
+    routes = check_paired(drives)
+    values = {name: [route_values(d) for _, d in entries] for name, entries in drives.items()}
+    ref = {m: _estimand(values[reference], m) for m in ROUTE_METRICS + PDMS_METRICS}
+    out = {"routes": routes, "reference": reference, "bootstrap": n_boot, "planners": {}}
+    for name, per_seed in values.items():
+        metrics = {}
+        for metric in ROUTE_METRICS + PDMS_METRICS:
+            est = _estimand(per_seed, metric)
+            if est is None:
+                continue
+            cell = interval(est, n_boot, seed)
+            if name != reference and ref[metric] is not None:
+                cell["difference"] = difference_interval(est, ref[metric], n_boot, seed)
+            metrics[metric] = cell
+        out["planners"][name] = {"seeds": len(per_seed), "files": [str(p) for p, _ in drives[name]],
+                                 "perturb": [d.get("perturb") for _, d in drives[name]], "metrics": metrics}
+    return out
+
+
+def _cell(c: dict, scale: float, digits: int) -> str:
+    lo, hi = c["ci"]
+    text = f"{c['value'] * scale:.{digits}f}"
+    return text if lo is None else f"{text} [{lo * scale:.{digits}f}, {hi * scale:.{digits}f}]"
+
+
+def _diff(c: dict, scale: float, digits: int) -> str:
+    lo, hi = c["ci"]
+    text = f"{c['value'] * scale:+.{digits}f}"
+    if lo is None:
+        return text
+    mark = " *" if lo > 0 or hi < 0 else ""
+    return f"{text} [{lo * scale:+.{digits}f}, {hi * scale:+.{digits}f}]{mark}"
+
+
+def format_drive_comparison(result: dict) -> str:
+    """One line per metric: every planner's value [95 % interval]; the others' difference to the
+    reference [interval], '*' where it excludes 0."""
+    scale = {"success_rate": (100.0, 1), "driving_score": (1.0, 1)}
+    names = list(result["planners"])
+    seeds = ", ".join(f"{n}: {p['seeds']}" + (f" (perturb {p['perturb'][0]})" if any(p.get("perturb", [])) else "")
+                      for n, p in result["planners"].items())
+    lines = [f"{result['routes']} routes, paired; seeds {seeds}; 95 % intervals ({result['bootstrap']} bootstrap replicates, "
+             f"routes shared, seeds per planner); differences to {result['reference']}, * where the interval excludes 0"]
+    for metric in ROUTE_METRICS + PDMS_METRICS:
+        cells = []
+        for name in names:
+            cell = result["planners"][name]["metrics"].get(metric)
+            if cell is None:
+                continue
+            s, d = scale.get(metric, (1.0, 3))
+            text = f"{name} {_cell(cell, s, d)}"
+            if "difference" in cell:
+                text += f" (Δ {_diff(cell['difference'], s, d)})"
+            cells.append(text)
+        if cells:
+            unit = " (%)" if metric == "success_rate" else ""
+            lines.append(f"  {metric}{unit}: " + "; ".join(cells))
+    return "\n".join(lines)

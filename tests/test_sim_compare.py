@@ -1,0 +1,116 @@
+"""`causalvad drive-compare` (sim/compare.py) on hand-built DRIVE.json files."""
+
+import json
+
+import numpy as np
+import pytest
+
+from causalvad.sim.compare import compare_drives, format_drive_comparison, load_drive
+
+
+def _route(name, ds, rc, success, collisions=0, pdms=None, frames=2):
+    infractions = [{"kind": "collision_vehicle", "time_s": 1.0}] * collisions + [{"kind": "off_road", "time_s": 2.0}]
+    record = {"name": name, "ds": ds, "rc": rc, "success": success, "infractions": infractions}
+    if pdms is not None:
+        record["pdms"] = {"pdms": pdms, "nc": 1.0, "dac": 1.0, "ttc": 1.0, "ep": pdms, "comfort": 1.0, "num_frames": frames}
+    return record
+
+
+def _drive(tmp_path, file, routes, wrap=False, **settings):
+    drive = {"split": "val", "world_seed": 0, "reactive": False, "perturb": None, "replan_hz": 2.0, "pdms_every_s": 2.0,
+             "routes": routes, **settings}
+    path = tmp_path / file
+    path.write_text(json.dumps({"closed_loop": drive} if wrap else drive))
+    return path
+
+
+def _pair(tmp_path):
+    ref = _drive(tmp_path, "ref.json", [_route("r0", 100.0, 1.0, True, pdms=0.9, frames=2),
+                                        _route("r1", 50.0, 0.5, False, collisions=1, pdms=0.5, frames=2),
+                                        _route("r2", 20.0, 0.2, False, collisions=2, pdms=0.3, frames=4)])
+    new = _drive(tmp_path, "new.json", [_route("r0", 100.0, 1.0, True, pdms=1.0, frames=2),
+                                        _route("r1", 80.0, 0.8, True, pdms=0.7, frames=2),
+                                        _route("r2", 20.0, 0.2, False, collisions=1, pdms=0.3, frames=4)], wrap=True)
+    return ref, new
+
+
+def test_values_and_paired_differences_are_the_hand_computed_ones(tmp_path):
+    ref, new = _pair(tmp_path)
+    result = compare_drives({"VAD": [ref], "New": [new]}, reference="VAD", n_boot=500)
+    assert result["routes"] == 3
+    vad, other = result["planners"]["VAD"]["metrics"], result["planners"]["New"]["metrics"]
+    assert vad["driving_score"]["value"] == pytest.approx(170.0 / 3)
+    assert other["driving_score"]["difference"]["value"] == pytest.approx(10.0)  # (0 + 30 + 0) / 3
+    assert other["success_rate"]["difference"]["value"] == pytest.approx(1.0 / 3)
+    assert vad["collisions_per_route"]["value"] == pytest.approx(1.0)  # off-road is no collision
+    assert other["collisions_per_route"]["difference"]["value"] == pytest.approx(-2.0 / 3)
+    # PDMS is the mean over key frames: routes weigh 2, 2 and 4 frames
+    assert vad["pdms"]["value"] == pytest.approx((2 * 0.9 + 2 * 0.5 + 4 * 0.3) / 8)
+    assert other["pdms"]["difference"]["value"] == pytest.approx((2 * 0.1 + 2 * 0.2) / 8)
+    lo, hi = other["driving_score"]["difference"]["ci"]
+    assert 0.0 <= lo <= 10.0 <= hi <= 30.0  # a resampled mean of the per-route gains 0, 30, 0
+    assert "difference" not in vad["driving_score"]
+    text = format_drive_comparison(result)
+    assert "driving_score" in text and "Δ +10.0" in text
+
+
+def test_a_planner_against_itself_differs_by_exactly_zero(tmp_path):
+    ref, _ = _pair(tmp_path)
+    result = compare_drives({"A": [ref], "B": [ref]}, reference="A", n_boot=200)
+    for cell in result["planners"]["B"]["metrics"].values():
+        assert cell["difference"]["value"] == 0.0 and cell["difference"]["ci"] == [0.0, 0.0]
+
+
+def test_seeds_are_averaged_and_add_their_spread_to_the_interval(tmp_path):
+    ref, new = _pair(tmp_path)
+    one = compare_drives({"VAD": [ref], "New": [new]}, reference="VAD", n_boot=2000)
+    two = compare_drives({"VAD": [ref, new], "New": [new, new]}, reference="VAD", n_boot=2000)
+    cell = two["planners"]["VAD"]["metrics"]["driving_score"]
+    assert two["planners"]["VAD"]["seeds"] == 2 and cell["value"] == pytest.approx((170.0 / 3 + 200.0 / 3) / 2)
+    assert cell["std"] == pytest.approx(np.std([170.0 / 3, 200.0 / 3], ddof=1))
+    assert two["planners"]["New"]["metrics"]["driving_score"]["difference"]["value"] == pytest.approx(5.0)
+    width = lambda r: np.diff(r["planners"]["New"]["metrics"]["driving_score"]["difference"]["ci"])[0]  # noqa: E731
+    assert width(two) > 0 and width(one) > 0
+
+
+def test_runs_on_other_routes_or_settings_are_refused_by_name(tmp_path):
+    ref, _ = _pair(tmp_path)
+    other = _drive(tmp_path, "other.json", [_route("r0", 1, 1, True), _route("r9", 1, 1, True), _route("r2", 1, 1, True)])
+    with pytest.raises(ValueError, match=r"other\.json: field 'routes' differs"):
+        compare_drives({"A": [ref], "B": [other]}, reference="A")
+    reactive = _drive(tmp_path, "reactive.json", json.loads(ref.read_text())["routes"], reactive=True)
+    with pytest.raises(ValueError, match=r"reactive\.json: field 'reactive' differs.*True \(expected False\)"):
+        compare_drives({"A": [ref], "B": [reactive]}, reference="A")
+    perturbed = _drive(tmp_path, "zero.json", json.loads(ref.read_text())["routes"], perturb={"factor": 0.0})
+    result = compare_drives({"A": [ref], "A x0": [perturbed]}, reference="A", n_boot=100)  # same routes: paired
+    assert result["planners"]["A x0"]["perturb"] == [{"factor": 0.0}]
+    with pytest.raises(ValueError, match="--reference 'C' is not among"):
+        compare_drives({"A": [ref]}, reference="C")
+
+
+def test_bad_files_name_the_file_and_the_field(tmp_path):
+    with pytest.raises(FileNotFoundError, match="missing.json"):
+        load_drive(tmp_path / "missing.json")
+    (tmp_path / "bad.json").write_text("{")
+    with pytest.raises(ValueError, match=r"bad\.json: not JSON"):
+        load_drive(tmp_path / "bad.json")
+    (tmp_path / "audit.json").write_text(json.dumps({"suites": {}}))
+    with pytest.raises(ValueError, match=r"audit\.json: field 'routes' missing"):
+        load_drive(tmp_path / "audit.json")
+    (tmp_path / "short.json").write_text(json.dumps({"routes": [{"name": "r0", "ds": 1.0, "rc": 1.0, "success": True}]}))
+    with pytest.raises(ValueError, match=r"short\.json: routes\[0\] lacks field 'infractions'"):
+        load_drive(tmp_path / "short.json")
+
+
+def test_the_command_prints_and_writes_the_comparison(tmp_path, capsys):
+    from causalvad.cli import main
+
+    ref, new = _pair(tmp_path)
+    out = tmp_path / "cmp.json"
+    assert main(["drive-compare", "--reference", "VAD", "--planner", f"VAD={ref}", "--planner", f"New={new}",
+                 "--bootstrap", "200", "--out", str(out)]) == 0
+    assert "3 routes, paired" in capsys.readouterr().out
+    saved = json.loads(out.read_text())
+    assert saved["planners"]["New"]["metrics"]["driving_score"]["difference"]["value"] == pytest.approx(10.0)
+    assert main(["drive-compare", "--reference", "VAD", "--planner", f"VAD={tmp_path / 'nope.json'}"]) != 0
+    assert "DRIVE file" in capsys.readouterr().err and not (tmp_path / "nope.json").exists()
