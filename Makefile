@@ -21,7 +21,7 @@ $(VENV)/.installed: pyproject.toml Makefile
 venv: $(VENV)/.installed
 
 demo: venv
-	$(VENV)/bin/causalvad reproduce --preset nano --out $(DEMO_OUT)
+	$(VENV)/bin/causalvad reproduce --preset nano --out $(DEMO_OUT) --closed-loop
 
 test: venv
 	$(PY) -m pytest -q

@@ -49,7 +49,8 @@ def add_eval_commands(sub) -> None:
     p.add_argument("--seeds", type=int, default=1, help="train N seeds of each model and report mean +- std")
     p.add_argument("--full", action="store_true", help="also the ablations (PDM/IDM, dictionary sizes, clustering algorithms), "
                                                        "the heuristic de-confounders and the closed loop at 100 routes")
-    p.add_argument("--closed-loop", action="store_true", help="also the closed-loop and zero-shot tables (20 routes; --full: 100)")
+    p.add_argument("--closed-loop", action="store_true", help="also the closed-loop and zero-shot tables (20 routes; --full: 100); "
+                                                         "every planner but CausalVAD is driven while CausalVAD trains (make demo sets it)")
     p.add_argument("--data", default=None, help="reuse this world store instead of generating OUT/world")
     p.add_argument("--jobs", type=int, default=None, metavar="N",
                    help="trainings that need only a world (every seed's VAD and oracle) run up to N at once, the "

@@ -268,11 +268,23 @@ def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=Non
     for method, name in BASELINES.items():
         sources[method] = [(seed, name) for seed in range(seeds)]
 
+    specs = {m: [(s, str(src)) for s, src in srcs] for m, srcs in sources.items()}  # what drive --checkpoint takes
+    drive_specs = {**specs, "Expert": [(0, "expert")]}
+    routes = CLOSED_LOOP_ROUTES[preset][full]
+
+    def closed_loop_stage(planners: dict) -> dict:  # cached per (planner, seed) in OUT/drive/
+        from causalvad.eval.closed_loop_tables import closed_loop_tables
+
+        return closed_loop_tables(out, world, planners, routes=routes, seeds=seeds, progress=progress)
+
     def scored_without_causalvad() -> None:  # what needs no CausalVAD run: its cached files
         others = {m: srcs for m, srcs in sources.items() if m != "CausalVAD"}
         _planning_tables(evaluator, others, {m: r for m, r in runs.items() if m != "CausalVAD"})
         pairs = controls.pairs_stage(world, out / "pairs", preset, progress)
         controls.audit_stage(out, world, pairs, {m: r for m, r in {**runs, **control}.items() if m != "CausalVAD"}, seeds, progress)
+        if closed_loop or full:
+            _log(f"closed loop of every planner but CausalVAD ({routes} routes each)", progress)
+            closed_loop_stage({m: v for m, v in drive_specs.items() if m != "CausalVAD"})
 
     _causalvad_beside(causal_jobs, jobs, threads, scored_without_causalvad, progress)
 
@@ -294,14 +306,9 @@ def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=Non
             preset, overrides, world, out, evaluator, runs, seeds, train_jobs, _dictionary_stage,
             plan_stages=sparse_i_stages, progress=progress)
         cross_runs = {row: r for row, r in cross_runs.items() if row not in VAD_METHODS}  # the new runs only
-    specs = {m: [(s, str(src)) for s, src in srcs] for m, srcs in sources.items()}  # what drive --checkpoint takes
     if closed_loop or full:
-        # not in the default demo yet: 20 routes x every planner costs more than its time budget leaves
-        from causalvad.eval.closed_loop_tables import closed_loop_tables
-
         _log("closed loop: DS/SR, PDMS, inertia and the zero-shot PDMS of every planner", progress)
-        extra["closed_loop"] = closed_loop_tables(out, world, {**specs, "Expert": [(0, "expert")]},
-                                                  routes=CLOSED_LOOP_ROUTES[preset][full], seeds=seeds, progress=progress)
+        extra["closed_loop"] = closed_loop_stage(drive_specs)
     if full:
         extra["highway"] = _highway_stage(out, world, preset, specs, progress)
 
