@@ -53,6 +53,7 @@ def test_tables_cached_per_planner_and_seed(tables):
     cv, brake = t["closed_loop"]["Constant velocity"], t["closed_loop"]["Always brake"]
     assert cv["driving_score"]["n"] == 1 and cv["driving_score"]["std"] == 0.0
     assert brake["route_completion"]["mean"] < 0.05 and brake["inertia_start_rate"]["mean"] == 0.0
+    assert brake["inertia_false_start_rate"]["mean"] == 0.0
     assert set(t["zero_shot"]["Always brake"]) == {"none"}
     # x0: constant velocity reads speed 0 and stands still, so it makes less progress
     assert t["zero_shot"]["Constant velocity"]["×0"]["ep"]["mean"] < t["zero_shot"]["Constant velocity"]["none"]["ep"]["mean"]

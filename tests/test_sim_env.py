@@ -132,6 +132,7 @@ def test_drive_command_writes_json_and_video(tmp_path):
     assert rc == 0
     result = json.loads(out.read_text())
     assert result["routes"][0]["success"] and result["inertia"]["start_rate"] == 1.0
+    assert result["inertia"]["false_start_rate"] == 0.0
     gif = tmp_path / "DRIVE_videos" / "route-val-0000.gif"
     assert gif.exists() and gif.read_bytes()[:3] == b"GIF"
     assert main(["drive", "--checkpoint", str(tmp_path / "nope"), "--data", str(data), "--out", str(out), "--quiet"]) == 1

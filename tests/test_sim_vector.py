@@ -101,6 +101,30 @@ def test_inertia_same_for_every_batch(world):
     assert json.dumps(one, sort_keys=True) == json.dumps(many, sort_keys=True)
 
 
+def test_inertia_counts_a_drive_off_before_the_lead_as_a_false_start(world):
+    """A planner that ignores the standing lead (plans 3 m/s from the hand-over) "starts" at once:
+    the control says so, and it is no start; the expert waits for the lead and starts."""
+    from causalvad.sim.inertia import false_start, run_inertia, time_to_start
+    from causalvad.sim.planners import AlwaysBrake
+
+    t, v = np.arange(20, 60) / 10.0, np.zeros(40)
+    v[t >= 3.2] = 1.0  # lead goes at 3.0 s; the ego passes 0.5 m/s at 3.2 s
+    assert not false_start(t, v, 3.0) and time_to_start(t, v, 3.0) == pytest.approx(0.2)
+    v[t >= 2.5] = 1.0
+    assert false_start(t, v, 3.0) and time_to_start(t, v, 3.0) == pytest.approx(0.0)
+
+    class DriveOff(AlwaysBrake):
+        def plan_batch(self, queries, size=1):
+            plan = np.stack([np.zeros(6), 1.5 * np.arange(1, 7)], -1)  # 3 m/s straight ahead, ego frame (x right, y forward)
+            return np.repeat(plan[None], len(queries), 0), [None] * len(queries)
+
+    off = run_inertia(world, DriveOff(), routes=2)
+    assert off["false_start_rate"] == 1.0 and off["start_rate"] == 0.0 and off["mean_time_to_start_s"] is None
+    assert all(r["false_start"] and not r["started_within_3s"] for r in off["routes"])
+    expert = run_inertia(world, "expert", routes=2)
+    assert expert["false_start_rate"] == 0.0 and expert["start_rate"] == 1.0 and expert["mean_time_to_start_s"] > 0
+
+
 def test_pdms_many_matches_the_drive(world):
     """PDMS alone on the same routes' key frames = the drive's PDMS; a perturbation changes it."""
     from causalvad.sim.drive import run_drive

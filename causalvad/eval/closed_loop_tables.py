@@ -43,7 +43,7 @@ PERTURBATIONS = {"none": None, "×0": {"factor": 0.0}, "×0.5": {"factor": 0.5},
 SEEDLESS = ("constant-velocity", "expert", "always-brake")
 PDMS_KEYS = ("pdms", "nc", "dac", "ttc", "ep", "comfort")
 DRIVING_KEYS = ("driving_score", "route_completion", "success_rate")
-VERSION = 1
+VERSION = 2  # 2: the inertia test counts false starts (sim/inertia.py)
 
 
 def slug(name: str) -> str:
@@ -133,6 +133,7 @@ def closed_loop_row(results: list[dict]) -> dict:
     for a in ABILITIES:
         row[f"ability_{a}"] = _cell([r["closed_loop"]["driving"]["abilities"][a]["success_rate"] for r in results])
     row["inertia_start_rate"] = _cell([r["inertia"]["start_rate"] for r in results])
+    row["inertia_false_start_rate"] = _cell([r["inertia"]["false_start_rate"] for r in results])
     row["inertia_time_to_start_s"] = _cell([r["inertia"]["mean_time_to_start_s"] for r in results])
     return row
 
@@ -190,12 +191,14 @@ def closed_loop_lines(tables: dict) -> list[str]:
                                                        _f(row["success_rate"], 1, 100.0)]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines += ["", f"Ability success rates (%) and the inertia test ({meta['inertia_routes']} routes: the ego stands behind "
-              "a standing lead that drives off; share started within 3 s, mean time to start):", "",
-              "| | " + " | ".join(a.replace("_", " ") for a in ABILITIES) + " | inertia start (%) | time to start (s) |",
-              "|---|" + "---|" * (len(ABILITIES) + 2)]
+              "a standing lead that drives off; share started within 3 s of it, share that drove off before it (a false "
+              "start, not counted as a start), mean time to start):", "",
+              "| | " + " | ".join(a.replace("_", " ") for a in ABILITIES) + " | inertia start (%) | false start (%) | time to start (s) |",
+              "|---|" + "---|" * (len(ABILITIES) + 3)]
     for name, row in tables["closed_loop"].items():
         cells = [_f(row[f"ability_{a}"], 1, 100.0) for a in ABILITIES]
-        cells += [_f(row["inertia_start_rate"], 1, 100.0), _f(row["inertia_time_to_start_s"], 2)]
+        cells += [_f(row["inertia_start_rate"], 1, 100.0), _f(row["inertia_false_start_rate"], 1, 100.0),
+                  _f(row["inertia_time_to_start_s"], 2)]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     labels = meta["perturbations"]
     lines += ["", "## Zero-shot: PDMS on a shifted world under ego-velocity perturbation", "",

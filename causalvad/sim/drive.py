@@ -159,5 +159,5 @@ def format_drive(result: dict) -> str:
     if "inertia" in result:
         i = result["inertia"]
         lines.append(f"  inertia: started within 3 s {i['start_rate']:.2f} of {i['num_routes']} routes, "
-                     f"mean time to start {i['mean_time_to_start_s']}")
+                     f"false starts (off before the lead) {i['false_start_rate']:.2f}, mean time to start {i['mean_time_to_start_s']}")
     return "\n".join(lines)

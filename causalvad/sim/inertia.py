@@ -7,6 +7,11 @@ The expert's log starts behind it. Measured: the time from the lead's start to t
 speed above ``START_SPEED`` (None when it never starts before the route ends), and the share of
 routes where that time is at most ``START_WITHIN_S`` (3 s).
 
+The control that could refute a start: a *false start* is the ego above ``START_SPEED`` before the
+lead moves (between the hand-over and ``t_go``), driving at a car that stands. A planner that
+ignores the lead "starts" at once on every route; so a false start does not count as a start, its
+share is reported beside the start rate, and the mean time to start is over the true starts.
+
 Route i draws from ``SeedSequence([world seed, INERTIA_STREAM, i])``; weather and everything
 the sensors need come from the split's latents of that draw.
 """
@@ -62,6 +67,12 @@ def inertia_route(cfg, index: int):
     return made, t_go
 
 
+def false_start(times: np.ndarray, speeds: np.ndarray, t_go: float) -> bool:
+    """Whether the ego ran above START_SPEED before ``t_go`` (s), while the lead still stood."""
+    before = np.asarray(times) < t_go - 1e-9
+    return bool(np.any(np.asarray(speeds)[before] > START_SPEED))
+
+
 def time_to_start(times: np.ndarray, speeds: np.ndarray, t_go: float) -> float | None:
     """Seconds from ``t_go`` to the first speed above START_SPEED at or after it (None: never)."""
     moving = np.flatnonzero((np.asarray(times) >= t_go - 1e-9) & (np.asarray(speeds) > START_SPEED))
@@ -82,9 +93,11 @@ def run_inertia(world, planner_spec, data_dir=None, routes: int = 10, perturb=No
         planner = planner_spec
     drawn = [inertia_route(world, i) for i in range(routes)]
     starts: dict[int, float | None] = {}
+    early: dict[int, bool] = {}
 
     def on_done(position, env, rec):
-        starts[position] = time_to_start(np.asarray(env.history["t"]), np.asarray(env.history["speed"]), drawn[position][1])
+        times, speeds, t_go = np.asarray(env.history["t"]), np.asarray(env.history["speed"]), drawn[position][1]
+        starts[position], early[position] = time_to_start(times, speeds, t_go), false_start(times, speeds, t_go)
 
     done = drive_many(world, "val", planner, [route for route, _ in drawn], reactive=reactive, pdms_every_s=0.0, batch=batch,
                       planner_batch=PLANNER_BATCH if planner_batch is None else int(planner_batch), on_done=on_done)
@@ -92,8 +105,10 @@ def run_inertia(world, planner_spec, data_dir=None, routes: int = 10, perturb=No
     for position, ((route, t_go), (rec, _)) in enumerate(zip(drawn, done)):
         start = starts[position]
         records.append({"name": route.name, "lead_start_s": round(t_go, 3), "time_to_start_s": start,
-                        "started_within_3s": bool(start is not None and start <= START_WITHIN_S),
+                        "false_start": early[position],
+                        "started_within_3s": bool(not early[position] and start is not None and start <= START_WITHIN_S),
                         "rc": rec["rc"], "infractions": rec["infractions"]})
-    started = [r["time_to_start_s"] for r in records if r["time_to_start_s"] is not None]
+    started = [r["time_to_start_s"] for r in records if r["time_to_start_s"] is not None and not r["false_start"]]
     return round_floats({"num_routes": routes, "start_rate": float(np.mean([r["started_within_3s"] for r in records])),
+                         "false_start_rate": float(np.mean([r["false_start"] for r in records])),
                          "mean_time_to_start_s": float(np.mean(started)) if started else None, "routes": records})
