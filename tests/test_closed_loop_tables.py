@@ -99,3 +99,23 @@ def test_ego_mlp_cache_falls_back_to_the_output(world_dir, tmp_path, monkeypatch
     assert not (world_dir / "baselines" / "ego-mlp-seed3.pt").exists()
     with pytest.raises(OSError, match="read-only store"):
         ego_mlp_for(world_dir, seed=4)
+
+
+def test_paired_differences_and_claim_verdicts_from_the_cache(tables, world_dir, monkeypatch):
+    """Against a reference among the planners: paired route intervals and the paper's closed-loop
+    claims, from the cached files alone; one seed judges nothing."""
+    out, planners, _ = tables
+    monkeypatch.setattr(clt, "drive_planner", lambda *a, **k: pytest.fail("drove although the cache holds the result"))
+    t = clt.closed_loop_tables(out, world_dir, planners, routes=2, seeds=2, progress=False, inertia_routes=2,
+                               reference="Constant velocity", claims_of="Always brake")
+    brake = t["paired"]["planners"]["Always brake"]["metrics"]
+    cv_ds = t["closed_loop"]["Constant velocity"]["driving_score"]["mean"]
+    assert brake["driving_score"]["difference"]["value"] == pytest.approx(
+        t["closed_loop"]["Always brake"]["driving_score"]["mean"] - cv_ds, abs=1e-5)
+    assert t["paired"]["routes"] == 2 and t["paired"]["planners"]["Constant velocity"]["seeds"] == 1
+    assert [v["verdict"] for v in t["verdicts"]] == ["inconclusive (1 seed: needs 3)"] * 3
+    text = "\n".join(clt.closed_loop_lines(t))
+    assert "Paired differences to Constant velocity over the same 2 routes" in text and "| Always brake | " in text
+    assert "higher driving score (paper, Bench2Drive" in text
+    plain = clt.closed_loop_tables(out, world_dir, planners, routes=2, seeds=2, progress=False, inertia_routes=2)
+    assert "paired" not in plain and "verdicts" not in plain  # no VAD among these planners

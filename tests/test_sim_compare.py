@@ -114,3 +114,25 @@ def test_the_command_prints_and_writes_the_comparison(tmp_path, capsys):
     assert saved["planners"]["New"]["metrics"]["driving_score"]["difference"]["value"] == pytest.approx(10.0)
     assert main(["drive-compare", "--reference", "VAD", "--planner", f"VAD={tmp_path / 'nope.json'}"]) != 0
     assert "DRIVE file" in capsys.readouterr().err and not (tmp_path / "nope.json").exists()
+
+
+def test_closed_loop_claims_are_judged_with_three_seeds(tmp_path):
+    """as_comparison feeds eval.verdicts: a planner better on DS in every route and seed reproduces
+    the DS claim; one whose PDMS equals VAD's, an interval that excludes the paper's +8.3 %, does not."""
+    from causalvad.eval.verdicts import CLOSED_LOOP_CLAIMS, claim_verdicts
+    from causalvad.sim.compare import as_comparison
+
+    def runs(name, ds, pdms, success):
+        return [_drive(tmp_path, f"{name}{s}.json", [_route(f"r{i}", ds + s + i, 0.5, success[i % 2], pdms=pdms + 0.001 * i)
+                                                      for i in range(12)]) for s in range(3)]
+
+    vad = runs("vad", 40.0, 0.80, (False, False))
+    new = runs("new", 60.0, 0.80, (False, False))
+    result = compare_drives({"VAD": vad, "CausalVAD": new}, reference="VAD", n_boot=500)
+    comparison = as_comparison(result)
+    assert comparison["seeds"] == {"VAD": 3, "CausalVAD": 3}
+    assert comparison["metrics"]["closed_loop/driving_score"]["VAD"]["diff"] is None
+    verdicts = {v["claim"].split(" (")[0]: v["verdict"] for v in claim_verdicts(comparison, claims=CLOSED_LOOP_CLAIMS)}
+    assert verdicts["higher driving score"] == "reproduced"
+    assert verdicts["higher closed-loop PDMS"] == "not reproduced"  # [0, 0] excludes +8.3 % of 0.8
+    assert verdicts["higher success rate"] == "inconclusive"  # 0 against 0: +37 % of 0 is 0, inside [0, 0]

@@ -97,10 +97,15 @@ def _matches(cached: dict, spec: str, routes: int, inertia_routes: int, world: P
     return all(cached.get(k) == v for k, v in want.items())
 
 
+def drive_path(out: Path, name: str, seed: int) -> Path:
+    """Where one planner's cached result lives: ``OUT/drive/{slug(name)}-s{seed}.json``."""
+    return Path(out) / "drive" / f"{slug(name)}-s{seed}.json"
+
+
 def cached_drive(out: Path, name: str, seed: int, spec: str, world: Path, routes: int, inertia_routes: int,
                  shift: dict | None, batch: int, progress: bool) -> dict:
-    """``OUT/drive/{name}-s{seed}.json``, computed unless a matching one exists."""
-    path = Path(out) / "drive" / f"{slug(name)}-s{seed}.json"
+    """``drive_path``, computed unless a matching one exists."""
+    path = drive_path(out, name, seed)
     if path.is_file():
         try:
             cached = json.loads(path.read_text())
@@ -139,8 +144,12 @@ def closed_loop_row(results: list[dict]) -> dict:
 
 
 def closed_loop_tables(out: Path, world: Path, planners: dict[str, list[tuple[int, str]]], routes: int, seeds: int,
-                       progress: bool, inertia_routes: int | None = None, shift: dict | None = None, batch: int = 8) -> dict:
-    """{'closed_loop': {name: row}, 'zero_shot': {name: {perturbation: {metric: cell}}}, 'meta'}.
+                       progress: bool, inertia_routes: int | None = None, shift: dict | None = None, batch: int = 8,
+                       reference: str = "VAD", claims_of: str = "CausalVAD") -> dict:
+    """{'closed_loop': {name: row}, 'zero_shot': {name: {perturbation: {metric: cell}}}, 'meta'}, and
+    where ``reference`` is among the planners 'paired' (``sim.compare.compare_drives``: every
+    planner against it over the same routes, with intervals) and 'verdicts' (the paper's
+    closed-loop claims for ``claims_of``, ``eval.verdicts.CLOSED_LOOP_CLAIMS``).
 
     ``planners``: table name -> [(seed, spec)] with spec a run folder, 'constant-velocity',
     'ego-mlp' or 'expert'; the first ``seeds`` entries of each are used (one for a seedless spec).
@@ -150,7 +159,7 @@ def closed_loop_tables(out: Path, world: Path, planners: dict[str, list[tuple[in
         raise ValueError(f"closed-loop tables: routes={routes}, seeds={seeds}; expected both >= 1")
     inertia_routes = max(2, routes // 5) if inertia_routes is None else int(inertia_routes)
     world = Path(world).resolve()
-    closed, zero = {}, {}
+    closed, zero, files = {}, {}, {}
     for name, entries in planners.items():
         if not entries:
             raise ValueError(f"closed-loop tables: planner {name!r} has no (seed, spec) entry")
@@ -158,10 +167,19 @@ def closed_loop_tables(out: Path, world: Path, planners: dict[str, list[tuple[in
         if entries[0][1] in SEEDLESS:
             entries = entries[:1]
         results = [cached_drive(out, name, s, spec, world, routes, inertia_routes, shift, batch, progress) for s, spec in entries]
+        files[name] = [drive_path(out, name, s) for s, _ in entries]
         closed[name] = closed_loop_row(results)
         zero[name] = {label: {k: _cell([r["zero_shot"].get(label, {}).get(k) for r in results]) for k in PDMS_KEYS}
                       for label in PERTURBATIONS if any(label in r["zero_shot"] for r in results)}
-    return {"closed_loop": closed, "zero_shot": zero,
+    tables = {"closed_loop": closed, "zero_shot": zero}
+    if reference in files:
+        from causalvad.eval.verdicts import CLOSED_LOOP_CLAIMS, claim_verdicts
+        from causalvad.sim.compare import as_comparison, compare_drives
+
+        tables["paired"] = compare_drives(files, reference=reference)
+        if claims_of in files:
+            tables["verdicts"] = claim_verdicts(as_comparison(tables["paired"]), planner=claims_of, claims=CLOSED_LOOP_CLAIMS)
+    return {**tables,
             "meta": {"routes": routes, "inertia_routes": inertia_routes, "seeds": seeds, "split": "val",
                      "shift": SHIFT if shift is None else shift, "perturbations": list(PERTURBATIONS)}}
 
@@ -200,6 +218,8 @@ def closed_loop_lines(tables: dict) -> list[str]:
         cells += [_f(row["inertia_start_rate"], 1, 100.0), _f(row["inertia_false_start_rate"], 1, 100.0),
                   _f(row["inertia_time_to_start_s"], 2)]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    if "paired" in tables:
+        lines += ["", *paired_lines(tables["paired"], tables.get("verdicts", []))]
     labels = meta["perturbations"]
     lines += ["", "## Zero-shot: PDMS on a shifted world under ego-velocity perturbation", "",
               f"Planners trained on the default world; routes drawn from the shifted world ({shift}); the perturbation acts "
@@ -208,4 +228,34 @@ def closed_loop_lines(tables: dict) -> list[str]:
     for name, by in tables["zero_shot"].items():
         cells = [f"{_f(by[lab]['pdms'], 3)} ({_f(by[lab]['ep'], 2)})" if lab in by else "n/a" for lab in labels]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return lines
+
+
+PAIRED_COLUMNS = (("driving_score", "Δ DS", 1.0, 1), ("route_completion", "Δ RC", 1.0, 3), ("success_rate", "Δ SR (%)", 100.0, 1),
+                  ("collisions_per_route", "Δ at-fault collisions per route", 1.0, 2), ("pdms", "Δ PDMS", 1.0, 3))
+
+
+def _diff_cell(cell: dict | None, scale: float, digits: int) -> str:
+    if not cell or "difference" not in cell:
+        return "–"
+    d = cell["difference"]
+    lo, hi = d["ci"]
+    text = f"{d['value'] * scale:+.{digits}f}"
+    return text if lo is None else f"{text} [{lo * scale:+.{digits}f}, {hi * scale:+.{digits}f}]"
+
+
+def paired_lines(paired: dict, verdicts: list[dict]) -> list[str]:
+    """Markdown: every planner's difference to the reference over the same routes, then the verdicts."""
+    ref = paired["reference"]
+    lines = [f"Paired differences to {ref} over the same {paired['routes']} routes (`causalvad drive-compare`): 95 % "
+             "bootstrap intervals, routes drawn once for all planners, seeds per planner. With one seed they hold the "
+             "routes' noise only.", "",
+             "| | " + " | ".join(c[1] for c in PAIRED_COLUMNS) + " |", "|---|" + "---|" * len(PAIRED_COLUMNS)]
+    for name, planner in paired["planners"].items():
+        if name != ref:
+            cells = [_diff_cell(planner["metrics"].get(key), scale, digits) for key, _, scale, digits in PAIRED_COLUMNS]
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    if verdicts:
+        lines += ["", f"The paper's closed-loop claims, {verdicts[0]['planner']} against {ref}:", ""]
+        lines += [f"- {v['claim']}: **{v['verdict']}**" for v in verdicts]
     return lines

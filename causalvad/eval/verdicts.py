@@ -109,10 +109,21 @@ CLAIMS = (
 )
 
 
-def claim_verdicts(comparison: dict, planner: str = "CausalVAD") -> list[dict]:
-    """One verdict per paper claim with the items that decide it (see the module doc)."""
+# The paper's closed-loop claims, on ``sim.compare.as_comparison`` of the closed-loop runs (metric
+# ids 'closed_loop/<metric>'); sizes are the paper's relative gains over VAD-tiny.
+CLOSED_LOOP_CLAIMS = (
+    ("higher closed-loop PDMS (paper, NAVSIM: 80.5 -> 87.2, +8.3 %)", [("closed_loop/pdms", HIGHER)], 87.2 / 80.5 - 1),
+    ("higher driving score (paper, Bench2Drive: 42.73 -> 49.83, +16.6 %)", [("closed_loop/driving_score", HIGHER)],
+     49.83 / 42.73 - 1),
+    ("higher success rate (paper, Bench2Drive: 14.18 -> 19.42 %, +37 %)", [("closed_loop/success_rate", HIGHER)],
+     19.42 / 14.18 - 1),
+)
+
+
+def claim_verdicts(comparison: dict, planner: str = "CausalVAD", claims=CLAIMS) -> list[dict]:
+    """One verdict per paper claim of ``claims`` with the items that decide it (see the module doc)."""
     out = []
-    for name, ids, size in CLAIMS:
+    for name, ids, size in claims:
         if ids == "suites":
             items = [it for it in (suite_item(comparison, s, planner) for s in SUITES) if it is not None]
         else:

@@ -131,6 +131,21 @@ def compare_drives(planners: dict[str, list], reference: str, n_boot: int = DEFA
     return out
 
 
+def as_comparison(result: dict) -> dict:
+    """``compare_drives``' result in ``audit.compare``'s shape, so ``eval.verdicts`` can judge it:
+    {'reference', 'seeds': {name: S}, 'metrics': {'closed_loop/<metric>': {name: {'mean', 'diff',
+    'frames' (routes)}}}}; the reference's 'diff' is None."""
+    metrics: dict = {}
+    for name, planner in result["planners"].items():
+        for metric, cell in planner["metrics"].items():
+            diff = cell.get("difference")
+            metrics.setdefault(f"closed_loop/{metric}", {})[name] = {
+                "mean": cell["value"], "diff": None if diff is None else {"value": diff["value"], "ci": diff["ci"]},
+                "frames": result["routes"]}
+    return {"reference": result["reference"], "seeds": {n: p["seeds"] for n, p in result["planners"].items()},
+            "metrics": metrics}
+
+
 def _cell(c: dict, scale: float, digits: int) -> str:
     lo, hi = c["ci"]
     text = f"{c['value'] * scale:.{digits}f}"
