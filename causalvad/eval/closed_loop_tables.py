@@ -235,17 +235,10 @@ PAIRED_COLUMNS = (("driving_score", "Δ DS", 1.0, 1), ("route_completion", "Δ R
                   ("collisions_per_route", "Δ at-fault collisions per route", 1.0, 2), ("pdms", "Δ PDMS", 1.0, 3))
 
 
-def _diff_cell(cell: dict | None, scale: float, digits: int) -> str:
-    if not cell or "difference" not in cell:
-        return "–"
-    d = cell["difference"]
-    lo, hi = d["ci"]
-    text = f"{d['value'] * scale:+.{digits}f}"
-    return text if lo is None else f"{text} [{lo * scale:+.{digits}f}, {hi * scale:+.{digits}f}]"
-
-
 def paired_lines(paired: dict, verdicts: list[dict]) -> list[str]:
     """Markdown: every planner's difference to the reference over the same routes, then the verdicts."""
+    from causalvad.sim.compare import difference_text
+
     ref = paired["reference"]
     lines = [f"Paired differences to {ref} over the same {paired['routes']} routes (`causalvad drive-compare`): 95 % "
              "bootstrap intervals, routes drawn once for all planners, seeds per planner. With one seed they hold the "
@@ -253,7 +246,8 @@ def paired_lines(paired: dict, verdicts: list[dict]) -> list[str]:
              "| | " + " | ".join(c[1] for c in PAIRED_COLUMNS) + " |", "|---|" + "---|" * len(PAIRED_COLUMNS)]
     for name, planner in paired["planners"].items():
         if name != ref:
-            cells = [_diff_cell(planner["metrics"].get(key), scale, digits) for key, _, scale, digits in PAIRED_COLUMNS]
+            cells = [difference_text(planner["metrics"][key]["difference"], scale, digits, mark=False)
+                     if key in planner["metrics"] else "–" for key, _, scale, digits in PAIRED_COLUMNS]
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
     if verdicts:
         lines += ["", f"The paper's closed-loop claims, {verdicts[0]['planner']} against {ref}:", ""]

@@ -152,13 +152,14 @@ def _cell(c: dict, scale: float, digits: int) -> str:
     return text if lo is None else f"{text} [{lo * scale:.{digits}f}, {hi * scale:.{digits}f}]"
 
 
-def _diff(c: dict, scale: float, digits: int) -> str:
+def difference_text(c: dict, scale: float, digits: int, mark: bool = True) -> str:
+    """'+1.2 [+0.3, +2.0] *' for a difference {'value', 'ci'} ('*': the interval excludes 0)."""
     lo, hi = c["ci"]
     text = f"{c['value'] * scale:+.{digits}f}"
     if lo is None:
         return text
-    mark = " *" if lo > 0 or hi < 0 else ""
-    return f"{text} [{lo * scale:+.{digits}f}, {hi * scale:+.{digits}f}]{mark}"
+    star = " *" if mark and (lo > 0 or hi < 0) else ""
+    return f"{text} [{lo * scale:+.{digits}f}, {hi * scale:+.{digits}f}]{star}"
 
 
 def format_drive_comparison(result: dict) -> str:
@@ -179,7 +180,7 @@ def format_drive_comparison(result: dict) -> str:
             s, d = scale.get(metric, (1.0, 3))
             text = f"{name} {_cell(cell, s, d)}"
             if "difference" in cell:
-                text += f" (Δ {_diff(cell['difference'], s, d)})"
+                text += f" (Δ {difference_text(cell['difference'], s, d)})"
             cells.append(text)
         if cells:
             unit = " (%)" if metric == "success_rate" else ""
