@@ -15,10 +15,11 @@
   vector.py        batched rollouts: routes in flight, one planner call per step (and PDMS alone)
   workers.py       routes sharded over worker processes
   drive.py         `causalvad drive` -> DRIVE.json
-  inertia.py       the inertia test (start behind a lead that drives off)
+  inertia.py       the inertia test (start behind a lead that drives off; false starts its control)
+  compare.py       `causalvad drive-compare`: planners on the same routes, paired route-bootstrap intervals
   video.py         rollout GIF / MP4 through matplotlib's animation writers
   commands.py      the CLI registration
 
-Imports point down: sim/ uses world/, data/, eval/ helpers, audit.planners and the model's
-public interface; only cli.py imports sim/.
+Imports point down: sim/ uses world/, data/, eval/ helpers, audit.planners, audit.estimate and the
+model's public interface; cli.py and eval/'s closed-loop tables import sim/.
 """
