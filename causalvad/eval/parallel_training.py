@@ -21,10 +21,12 @@ from __future__ import annotations
 import concurrent.futures
 import multiprocessing
 import sys
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
 POLL_SECONDS = 2.0
+STOP_SECONDS = 10.0  # terminate, then kill, the workers of a stopped BackgroundTrainings
 
 
 @dataclass(frozen=True)
@@ -93,10 +95,18 @@ class BackgroundTrainings:
 
     def stop(self) -> None:
         """End the trainings now (this process is failing): cancel the queued ones, terminate the
-        workers; each run resumes from its last checkpoint the next time it is trained."""
+        workers; each run resumes from its last checkpoint the next time it is trained. Loops until
+        no child is left, since the pool's manager thread may still start a worker meanwhile (one
+        outlived a single terminate in CI); after ``STOP_SECONDS`` the stragglers are killed."""
         self.pool.shutdown(wait=False, cancel_futures=True)
-        for child in multiprocessing.active_children():
-            child.terminate()
+        deadline = time.monotonic() + STOP_SECONDS
+        while children := multiprocessing.active_children():
+            for child in children:
+                child.terminate() if time.monotonic() < deadline else child.kill()
+            for child in children:
+                child.join(timeout=0.5)
+            if time.monotonic() > deadline + STOP_SECONDS:
+                break  # never hang a failing run on a child that will not die
 
     def wait(self) -> None:
         """Block until every training ended; raise the first failure (naming its run) after the rest finished."""
