@@ -145,11 +145,12 @@ def closed_loop_row(results: list[dict]) -> dict:
 
 def closed_loop_tables(out: Path, world: Path, planners: dict[str, list[tuple[int, str]]], routes: int, seeds: int,
                        progress: bool, inertia_routes: int | None = None, shift: dict | None = None, batch: int = 8,
-                       reference: str = "VAD", claims_of: str = "CausalVAD") -> dict:
+                       reference: str | None = "VAD", claims_of: str = "CausalVAD") -> dict:
     """{'closed_loop': {name: row}, 'zero_shot': {name: {perturbation: {metric: cell}}}, 'meta'}, and
-    where ``reference`` is among the planners 'paired' (``sim.compare.compare_drives``: every
+    where ``reference`` is among the planners 'paired' (``sim.compare.compare_loaded``: every
     planner against it over the same routes, with intervals) and 'verdicts' (the paper's
-    closed-loop claims for ``claims_of``, ``eval.verdicts.CLOSED_LOOP_CLAIMS``).
+    closed-loop claims for ``claims_of``, ``eval.verdicts.CLOSED_LOOP_CLAIMS``). ``reference`` None:
+    neither (a pass that only fills the cache skips their bootstrap).
 
     ``planners``: table name -> [(seed, spec)] with spec a run folder, 'constant-velocity',
     'ego-mlp' or 'expert'; the first ``seeds`` entries of each are used (one for a seedless spec).
@@ -167,16 +168,16 @@ def closed_loop_tables(out: Path, world: Path, planners: dict[str, list[tuple[in
         if entries[0][1] in SEEDLESS:
             entries = entries[:1]
         results = [cached_drive(out, name, s, spec, world, routes, inertia_routes, shift, batch, progress) for s, spec in entries]
-        files[name] = [drive_path(out, name, s) for s, _ in entries]
+        files[name] = [(drive_path(out, name, s), r["closed_loop"]) for (s, _), r in zip(entries, results)]
         closed[name] = closed_loop_row(results)
         zero[name] = {label: {k: _cell([r["zero_shot"].get(label, {}).get(k) for r in results]) for k in PDMS_KEYS}
                       for label in PERTURBATIONS if any(label in r["zero_shot"] for r in results)}
     tables = {"closed_loop": closed, "zero_shot": zero}
     if reference in files:
         from causalvad.eval.verdicts import CLOSED_LOOP_CLAIMS, claim_verdicts
-        from causalvad.sim.compare import as_comparison, compare_drives
+        from causalvad.sim.compare import as_comparison, compare_loaded
 
-        tables["paired"] = compare_drives(files, reference=reference)
+        tables["paired"] = compare_loaded(files, reference=reference)
         if claims_of in files:
             tables["verdicts"] = claim_verdicts(as_comparison(tables["paired"]), planner=claims_of, claims=CLOSED_LOOP_CLAIMS)
     return {**tables,

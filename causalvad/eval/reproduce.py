@@ -272,10 +272,11 @@ def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=Non
     drive_specs = {**specs, "Expert": [(0, "expert")]}
     routes = CLOSED_LOOP_ROUTES[preset][full]
 
-    def closed_loop_stage(planners: dict) -> dict:  # cached per (planner, seed) in OUT/drive/
+    def closed_loop_stage(planners: dict, paired: bool = True) -> dict:  # cached per (planner, seed) in OUT/drive/
         from causalvad.eval.closed_loop_tables import closed_loop_tables
 
-        return closed_loop_tables(out, world, planners, routes=routes, seeds=seeds, progress=progress)
+        return closed_loop_tables(out, world, planners, routes=routes, seeds=seeds, progress=progress,
+                                  reference="VAD" if paired else None)
 
     def scored_without_causalvad() -> None:  # what needs no CausalVAD run: its cached files
         others = {m: srcs for m, srcs in sources.items() if m != "CausalVAD"}
@@ -284,7 +285,7 @@ def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=Non
         controls.audit_stage(out, world, pairs, {m: r for m, r in {**runs, **control}.items() if m != "CausalVAD"}, seeds, progress)
         if closed_loop or full:
             _log(f"closed loop of every planner but CausalVAD ({routes} routes each)", progress)
-            closed_loop_stage({m: v for m, v in drive_specs.items() if m != "CausalVAD"})
+            closed_loop_stage({m: v for m, v in drive_specs.items() if m != "CausalVAD"}, paired=False)  # the cache only
 
     _causalvad_beside(causal_jobs, jobs, threads, scored_without_causalvad, progress)
 

@@ -112,6 +112,15 @@ def compare_drives(planners: dict[str, list], reference: str, n_boot: int = DEFA
     if reference not in planners:
         raise ValueError(f"--reference {reference!r} is not among the planners ({', '.join(planners)})")
     drives = {name: [(Path(p), load_drive(p)) for p in paths] for name, paths in planners.items()}
+    return compare_loaded(drives, reference, n_boot, seed)
+
+
+def compare_loaded(drives: dict[str, list[tuple[Path, dict]]], reference: str, n_boot: int = DEFAULT_REPLICATES,
+                   seed: int = 0) -> dict:
+    """``compare_drives`` on drives already read: name -> [(file, DRIVE.json block)], one per seed
+    (the closed-loop tables hold theirs in memory; the files only name them)."""
+    if reference not in drives:
+        raise ValueError(f"reference {reference!r} is not among the planners ({', '.join(drives)})")
     routes = check_paired(drives)
     values = {name: [route_values(d) for _, d in entries] for name, entries in drives.items()}
     ref = {m: _estimand(values[reference], m) for m in ROUTE_METRICS + PDMS_METRICS}
