@@ -165,3 +165,32 @@ def test_cli_names_a_bad_environment(tmp_path, capsys):
     rc = main(["drive", "--sim", "highway:parking-v0", "--checkpoint", "constant-velocity", "--data", str(tmp_path),
                "--out", str(tmp_path / "d.json")])
     assert rc == 1 and "intersection-v1" in capsys.readouterr().err
+
+
+def test_highway_table_repeats_blind_planners_and_resumes_from_its_drives(world, tmp_path, monkeypatch):
+    """Rows per (env, perturbation, planner); always-brake reads no ego status, so its x0 row is its
+    unperturbed drive; a second call reads every drive back, and a drive made for other episode
+    seeds is driven again."""
+    from causalvad.sim.highway import drive as highway_drive
+    from causalvad.sim.highway.table import highway_table
+
+    planners = {"CV": [(0, "constant-velocity")], "brake": [(0, "always-brake")]}
+    out = tmp_path / "hw" / "HIGHWAY.json"
+    table = highway_table(planners, 1, out, envs=("merge-v0",), perturbs=(None, {"factor": 0.0}))
+    assert [(r["env"], r["perturb"], r["planner"]) for r in table["rows"]] == [
+        ("merge-v0", "none", "CV"), ("merge-v0", "none", "brake"), ("merge-v0", "x0", "CV"), ("merge-v0", "x0", "brake")]
+    brake = [r for r in table["rows"] if r["planner"] == "brake"]
+    assert brake[0]["per_seed"] == brake[1]["per_seed"]
+    assert sorted(p.name for p in (tmp_path / "hw" / "HIGHWAY_drives").iterdir()) == [
+        "CV-s0-merge-v0-none.json", "CV-s0-merge-v0-x0.json", "brake-s0-merge-v0-none.json"]
+    assert out.with_suffix(".md").read_text().startswith("| env | ego velocity | planner | DS |")
+
+    real = highway_drive.run_highway_drive
+    monkeypatch.setattr(highway_drive, "run_highway_drive", lambda *a, **k: pytest.fail("drove although its DRIVE.json exists"))
+    again = highway_table(planners, 1, out, envs=("merge-v0",), perturbs=(None, {"factor": 0.0}))
+    assert json.dumps(again, sort_keys=True) == json.dumps(table, sort_keys=True)
+
+    driven = []
+    monkeypatch.setattr(highway_drive, "run_highway_drive", lambda *a, **k: driven.append(k["first_episode"]) or real(*a, **k))
+    highway_table({"CV": [(0, "constant-velocity")]}, 1, out, envs=("merge-v0",), perturbs=(None,), first_episode=1)
+    assert driven == [1]  # the cached drive holds episode 0, not 1

@@ -17,7 +17,8 @@ the expert and always-brake, are driven once and their numbers repeated). A cell
 +- std over the row's seeds of the per-seed means over episodes.
 
 Writes ``out`` (JSON: rows, the markdown table), ``out`` with suffix .md, and each drive's
-DRIVE.json in ``<out stem>_drives/`` (atomically). ``data_dir``: the world store the planners
+DRIVE.json in ``<out stem>_drives/`` (atomically); an interrupted table resumes from those files
+(a drive made with other settings is driven again). ``data_dir``: the world store the planners
 were trained on (its recorded WorldConfig renders the raster; the ego-MLP trains on its train
 split); without it the default WorldConfig's sensor model is used and ego-mlp is refused.
 """
@@ -85,9 +86,12 @@ def highway_table(planners: dict[str, list[tuple[int, str]]], episodes: int, out
                     if blind and perturb:
                         per_seed.append(_find(rows, name, env_id, None, seed))  # same drive as unperturbed
                         continue
-                    result = run_highway_drive(world, env_id, spec, data_dir=data_dir, episodes=episodes,
-                                               first_episode=first_episode, perturb=perturb, progress=progress, seed=int(seed))
-                    write_drive_json(drives_dir / f"{_slug(name)}-s{seed}-{env_id}-{perturb_name(perturb)}.json", result)
+                    path = drives_dir / f"{_slug(name)}-s{seed}-{env_id}-{perturb_name(perturb)}.json"
+                    result = _cached_drive(path, spec, env_id, perturb, episodes, first_episode, world.seed)
+                    if result is None:
+                        result = run_highway_drive(world, env_id, spec, data_dir=data_dir, episodes=episodes,
+                                                   first_episode=first_episode, perturb=perturb, progress=progress, seed=int(seed))
+                        write_drive_json(path, result)
                     per_seed.append(result["highway"])
                 rows.append({"planner": name, "env": env_id, "perturb": perturb_name(perturb), "seeds": [s for s, _ in runs],
                              "per_seed": per_seed, **{m: _mean_std([h[m] for h in per_seed]) for m in METRICS}})
@@ -97,6 +101,24 @@ def highway_table(planners: dict[str, list[tuple[int, str]]], episodes: int, out
     atomic_write_text(out, json.dumps(table, indent=1, sort_keys=True) + "\n")
     atomic_write_text(out.with_suffix(".md"), table["markdown"] + "\n")
     return table
+
+
+def _cached_drive(path: Path, spec, env_id: str, perturb, episodes: int, first_episode: int, world_seed: int) -> dict | None:
+    """The DRIVE.json an interrupted table already wrote for this cell, if it was made with these
+    settings (planner, environment, perturbation, episode seeds, world, highway-env version)."""
+    from causalvad.sim.highway import HIGHWAY_ENV_VERSION
+
+    if not path.is_file():
+        return None
+    try:
+        done = json.loads(path.read_text())
+    except json.JSONDecodeError:
+        return None  # not ours to trust: drive it again (the write is atomic, so this is a foreign file)
+    h = done.get("highway", {})
+    same = (done.get("planner") == str(spec) and done.get("sim") == f"highway:{env_id}" and done.get("perturb") == perturb
+            and done.get("world_seed") == world_seed and h.get("highway_env_version") == HIGHWAY_ENV_VERSION
+            and h.get("seeds") == list(range(first_episode, first_episode + episodes)))
+    return done if same else None
 
 
 def _find(rows: list, name: str, env_id: str, perturb, seed) -> dict:
