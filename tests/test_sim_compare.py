@@ -112,6 +112,12 @@ def test_the_command_prints_and_writes_the_comparison(tmp_path, capsys):
     assert "3 routes, paired" in capsys.readouterr().out
     saved = json.loads(out.read_text())
     assert saved["planners"]["New"]["metrics"]["driving_score"]["difference"]["value"] == pytest.approx(10.0)
+    assert "verdicts" not in saved  # no CausalVAD among the planners
+    assert main(["drive-compare", "--reference", "VAD", "--planner", f"VAD={ref}", "--planner", f"New={new}",
+                 "--claims-of", "New", "--bootstrap", "200", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "paper claims, New against VAD:" in printed and "inconclusive (1 seed: needs 3)" in printed
+    assert [v["verdict"] for v in json.loads(out.read_text())["verdicts"]] == ["inconclusive (1 seed: needs 3)"] * 3
     assert main(["drive-compare", "--reference", "VAD", "--planner", f"VAD={tmp_path / 'nope.json'}"]) != 0
     assert "DRIVE file" in capsys.readouterr().err and not (tmp_path / "nope.json").exists()
 

@@ -52,7 +52,7 @@ def parse_planners(items: list[str], kind: str = "AUDIT", writer: str = "causalv
 def _cmd_compare(args) -> int:
     from causalvad.atomic import atomic_write_text
     from causalvad.audit.compare import compare_audits, format_comparison
-    from causalvad.eval.verdicts import claim_verdicts, testbed_bites
+    from causalvad.eval.verdicts import claim_verdicts, testbed_bites, verdict_lines
 
     planners = parse_planners(args.planner)
     if args.reference not in planners:
@@ -72,9 +72,7 @@ def _cmd_compare(args) -> int:
               + ("" if testbed["judged"] else " (not judged: fewer than 3 seeds)"))
     if args.claims_of in planners:
         result["verdicts"] = claim_verdicts(comparison, planner=args.claims_of)
-        print(f"\npaper claims, {args.claims_of} against {args.reference}:")
-        for v in result["verdicts"]:
-            print(f"  {v['verdict']:<28} {v['claim']} ({v['better']} better, {v['worse']} worse of {len(v['items'])})")
+        print("\n" + "\n".join(verdict_lines(result["verdicts"])))
     if args.out:
         atomic_write_text(args.out, json.dumps(result, indent=1))
         print(f"wrote {args.out}")

@@ -150,3 +150,12 @@ def claim_verdicts(comparison: dict, planner: str = "CausalVAD", claims=CLAIMS) 
         out.append({"claim": name, "planner": planner, "reference": comparison["reference"], "verdict": verdict,
                     "better": better, "worse": worse, "seeds": seeds, "items": items})
     return out
+
+
+def verdict_lines(verdicts: list[dict]) -> list[str]:
+    """The printed verdicts: a heading naming the planner and its reference, one line per claim."""
+    if not verdicts:
+        return []
+    lines = [f"paper claims, {verdicts[0]['planner']} against {verdicts[0]['reference']}:"]
+    return lines + [f"  {v['verdict']:<28} {v['claim']} ({v['better']} better, {v['worse']} worse of {len(v['items'])})"
+                    for v in verdicts]

@@ -53,6 +53,8 @@ def add_sim_commands(sub) -> None:
     p.add_argument("--planner", action="append", required=True, metavar="NAME=DRIVE.json[,DRIVE.json...]",
                    help="a planner and its DRIVE.json files, one per seed (repeatable)")
     p.add_argument("--reference", required=True, help="the planner every difference is taken against (e.g. VAD)")
+    p.add_argument("--claims-of", default="CausalVAD",
+                   help="the planner the paper's closed-loop claims (PDMS, DS, SR) are judged for, if among --planner")
     p.add_argument("--bootstrap", type=int, default=2000, help="bootstrap replicates")
     p.add_argument("--seed", type=int, default=0, help="bootstrap seed")
     p.add_argument("--out", default=None, help="DRIVE_COMPARISON.json")
@@ -69,6 +71,12 @@ def _cmd_drive_compare(args) -> int:
     planners = parse_planners(args.planner, kind="DRIVE", writer="causalvad drive --out")
     result = compare_drives(planners, reference=args.reference, n_boot=args.bootstrap, seed=args.seed)
     print(format_drive_comparison(result))
+    if args.claims_of in planners and args.claims_of != args.reference:
+        from causalvad.eval.verdicts import CLOSED_LOOP_CLAIMS, claim_verdicts, verdict_lines
+        from causalvad.sim.compare import as_comparison
+
+        result["verdicts"] = claim_verdicts(as_comparison(result), planner=args.claims_of, claims=CLOSED_LOOP_CLAIMS)
+        print("\n" + "\n".join(verdict_lines(result["verdicts"])))
     if args.out:
         atomic_write_text(args.out, json.dumps(result, indent=1))
         print(f"wrote {args.out}")
