@@ -117,6 +117,7 @@ def test_paired_differences_and_claim_verdicts_from_the_cache(tables, world_dir,
     text = "\n".join(clt.closed_loop_lines(t))
     assert "Paired differences to Constant velocity over the same 2 routes" in text and "| Always brake | " in text
     assert "higher driving score (paper, Bench2Drive" in text
+    assert "Constant velocity, Always brake: one seed, so their intervals hold the routes' noise only." in text
     assert t["paired"]["planners"]["Always brake"]["files"] == [str(clt.drive_path(out, "Always brake", 0))]
     plain = clt.closed_loop_tables(out, world_dir, planners, routes=2, seeds=2, progress=False, inertia_routes=2)
     assert "paired" not in plain and "verdicts" not in plain  # no VAD among these planners

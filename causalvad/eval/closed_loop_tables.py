@@ -241,9 +241,10 @@ def paired_lines(paired: dict, verdicts: list[dict]) -> list[str]:
     from causalvad.sim.compare import difference_text
 
     ref = paired["reference"]
+    one_seed = [name for name, planner in paired["planners"].items() if planner["seeds"] == 1]
+    caveat = f" {', '.join(one_seed)}: one seed, so their intervals hold the routes' noise only." if one_seed else ""
     lines = [f"Paired differences to {ref} over the same {paired['routes']} routes (`causalvad drive-compare`): 95 % "
-             "bootstrap intervals, routes drawn once for all planners, seeds per planner. With one seed they hold the "
-             "routes' noise only.", "",
+             f"bootstrap intervals, routes drawn once for all planners, seeds per planner.{caveat}", "",
              "| | " + " | ".join(c[1] for c in PAIRED_COLUMNS) + " |", "|---|" + "---|" * len(PAIRED_COLUMNS)]
     for name, planner in paired["planners"].items():
         if name != ref:
