@@ -142,3 +142,32 @@ def test_closed_loop_claims_are_judged_with_three_seeds(tmp_path):
     assert verdicts["higher driving score"] == "reproduced"
     assert verdicts["higher closed-loop PDMS"] == "not reproduced"  # [0, 0] excludes +8.3 % of 0.8
     assert verdicts["higher success rate"] == "inconclusive"  # 0 against 0: +37 % of 0 is 0, inside [0, 0]
+
+
+def test_perturbed_drives_are_judged_on_the_zero_shot_claim_or_on_none(tmp_path, capsys):
+    """Runs that read the ego velocity as 0 face the paper's zero-shot claim, not its clean closed-loop
+    ones; runs perturbed otherwise, or differently from each other, face no claim at all."""
+    from causalvad.cli import main
+    from causalvad.eval.verdicts import CLOSED_LOOP_CLAIMS, ZERO_SHOT_CLAIMS, closed_loop_claims
+
+    routes = [_route(f"r{i}", 40.0 + i, 0.5, False, pdms=0.5) for i in range(3)]
+    zero = {"factor": 0.0}
+    files = {name: _drive(tmp_path, f"{name}.json", routes, perturb=perturb)
+             for name, perturb in {"clean": None, "x0": zero, "x0b": zero, "half": {"factor": 0.5}}.items()}
+
+    def claims(ref, new):
+        result = compare_drives({"VAD": [files[ref]], "New": [files[new]]}, reference="VAD", n_boot=50)
+        return closed_loop_claims([p for planner in result["planners"].values() for p in planner["perturb"]])
+
+    assert claims("clean", "clean") is CLOSED_LOOP_CLAIMS
+    assert claims("x0", "x0b") is ZERO_SHOT_CLAIMS
+    assert claims("half", "half") is None and claims("clean", "x0") is None
+    out = tmp_path / "cmp.json"
+    assert main(["drive-compare", "--reference", "VAD", "--planner", f"VAD={files['x0']}", "--planner",
+                 f"New={files['x0b']}", "--claims-of", "New", "--bootstrap", "50", "--out", str(out)]) == 0
+    assert "higher PDMS with the ego velocity read as 0" in capsys.readouterr().out
+    assert [v["claim"] for v in json.loads(out.read_text())["verdicts"]] == [c[0] for c in ZERO_SHOT_CLAIMS]
+    assert main(["drive-compare", "--reference", "VAD", "--planner", f"VAD={files['half']}", "--planner",
+                 f"New={files['half']}", "--claims-of", "New", "--bootstrap", "50", "--out", str(out)]) == 0
+    assert "no paper claim for New against VAD" in capsys.readouterr().out
+    assert "verdicts" not in json.loads(out.read_text())

@@ -119,6 +119,24 @@ CLOSED_LOOP_CLAIMS = (
      19.42 / 14.18 - 1),
 )
 
+# The paper's zero-shot claim under ego-velocity noise, for runs that read the ego velocity as 0
+# (the paper drives them on another simulator; a shifted world is ours, the default world a weaker test).
+ZERO_SHOT_CLAIMS = (
+    ("higher PDMS with the ego velocity read as 0 (paper, zero-shot x0: 47.1 -> 58.1, +23 %)",
+     [("closed_loop/pdms", HIGHER)], 58.1 / 47.1 - 1),
+)
+
+
+def closed_loop_claims(perturbations: list):
+    """The claims closed-loop runs can test, given each compared run's ego-velocity perturbation
+    (DRIVE.json 'perturb'): CLOSED_LOOP_CLAIMS when none is perturbed, ZERO_SHOT_CLAIMS when every
+    one reads the velocity as 0, else None (no claim of the paper's, or the runs read different ones)."""
+    if all(p is None for p in perturbations):
+        return CLOSED_LOOP_CLAIMS
+    if all(p == {"factor": 0.0} for p in perturbations):
+        return ZERO_SHOT_CLAIMS
+    return None
+
 
 def claim_verdicts(comparison: dict, planner: str = "CausalVAD", claims=CLAIMS) -> list[dict]:
     """One verdict per paper claim of ``claims`` with the items that decide it (see the module doc)."""

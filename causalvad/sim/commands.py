@@ -54,7 +54,8 @@ def add_sim_commands(sub) -> None:
                    help="a planner and its DRIVE.json files, one per seed (repeatable)")
     p.add_argument("--reference", required=True, help="the planner every difference is taken against (e.g. VAD)")
     p.add_argument("--claims-of", default="CausalVAD",
-                   help="the planner the paper's closed-loop claims (PDMS, DS, SR) are judged for, if among --planner")
+                   help="the planner the paper's closed-loop claims (PDMS, DS, SR) are judged for, if among --planner; "
+                        "with the ego velocity read as 0 by it and the reference, the zero-shot x0 PDMS claim instead")
     p.add_argument("--bootstrap", type=int, default=2000, help="bootstrap replicates")
     p.add_argument("--seed", type=int, default=0, help="bootstrap seed")
     p.add_argument("--out", default=None, help="DRIVE_COMPARISON.json")
@@ -72,11 +73,16 @@ def _cmd_drive_compare(args) -> int:
     result = compare_drives(planners, reference=args.reference, n_boot=args.bootstrap, seed=args.seed)
     print(format_drive_comparison(result))
     if args.claims_of in planners and args.claims_of != args.reference:
-        from causalvad.eval.verdicts import CLOSED_LOOP_CLAIMS, claim_verdicts, verdict_lines
+        from causalvad.eval.verdicts import claim_verdicts, closed_loop_claims, verdict_lines
         from causalvad.sim.compare import as_comparison
 
-        result["verdicts"] = claim_verdicts(as_comparison(result), planner=args.claims_of, claims=CLOSED_LOOP_CLAIMS)
-        print("\n" + "\n".join(verdict_lines(result["verdicts"])))
+        judged = (args.claims_of, args.reference)
+        claims = closed_loop_claims([p for name in judged for p in result["planners"][name]["perturb"]])
+        if claims is None:
+            print(f"\nno paper claim for {args.claims_of} against {args.reference} with these ego-velocity perturbations")
+        else:
+            result["verdicts"] = claim_verdicts(as_comparison(result), planner=args.claims_of, claims=claims)
+            print("\n" + "\n".join(verdict_lines(result["verdicts"])))
     if args.out:
         atomic_write_text(args.out, json.dumps(result, indent=1))
         print(f"wrote {args.out}")
