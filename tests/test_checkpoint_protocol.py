@@ -110,6 +110,7 @@ def test_bad_selection_values_are_named(field, value, needle):
 def test_select_on_none_writes_the_final_checkpoint_only_and_evaluate_records_it(store_dir, final_run, capsys):
     files = set(os.listdir(final_run))
     assert "last.pt" in files and not {"best.pt", "selected.pt"} & files
+    assert not [f for f in files if f.startswith("epoch-")]  # train.keep_epochs is off by default
     summary = json.loads((final_run / "summary.json").read_text())
     assert summary["final_checkpoint"] == "last.pt" and summary["selection"]["select_on"] == "none"
     assert any("val/plan_l2" in json.loads(line) for line in (final_run / "log.jsonl").read_text().splitlines())
@@ -121,6 +122,21 @@ def test_select_on_none_writes_the_final_checkpoint_only_and_evaluate_records_it
                  "--out", str(out)]) == 0
     assert "last.pt (final, step 2)" in capsys.readouterr().out
     assert json.loads(out.read_text())["checkpoint"]["chosen"] == "final"
+
+
+def test_keep_epochs_keeps_each_whole_epoch_and_a_run_folder_still_means_last(store_dir, tmp_path):
+    run = tmp_path / "run"
+    train(_cfg("train.max_steps=0", "train.epochs=2", "train.keep_epochs=true"), store_dir, run, progress=False)
+    steps_per_epoch = SCENES * FRAMES // 4
+    first, second, last = (load_checkpoint(run / name) for name in ("epoch-001.pt", "epoch-002.pt", "last.pt"))
+    assert (first["step"], first["epoch"], second["step"]) == (steps_per_epoch, 1, 2 * steps_per_epoch)
+    assert all(torch.equal(second["model"][k], last["model"][k]) for k in last["model"])
+    assert any(not torch.equal(first["model"][k], last["model"][k]) for k in last["model"])
+    assert selected_on(first) is None and load_checkpoint(run)["path"] == str(run / "last.pt")
+    # a run stopped mid-epoch by max_steps keeps no partial epoch
+    partial = tmp_path / "partial"
+    train(_cfg(f"train.max_steps={steps_per_epoch + 1}", "train.keep_epochs=true"), store_dir, partial, progress=False)
+    assert sorted(f for f in os.listdir(partial) if f.startswith("epoch-")) == ["epoch-001.pt"]
 
 
 def test_reproduce_scores_and_records_the_final_checkpoint(store_dir, final_run, tmp_path):

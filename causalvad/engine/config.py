@@ -42,6 +42,7 @@ class TrainConfig:
     log_every_steps: int = 10
     val_every_epochs: int = 1
     checkpoint_every_steps: int = 200
+    keep_epochs: bool = False  # also keep epoch-NNN.pt at each epoch's end (learning curves; see above)
     max_val_samples: int = 0  # 0 = the whole val split
     threads: int = 0
     device: str = "auto"  # auto | cpu | cuda

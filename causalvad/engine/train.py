@@ -29,7 +29,7 @@ from causalvad.data.batch import collate
 from causalvad.data.dataset import sequential_batches
 from causalvad.data.store import open_store, remove_stale_temps
 from causalvad.engine.build import build_model, loss_function, parameter_groups
-from causalvad.engine.checkpoint import load_model_state, save_checkpoint
+from causalvad.engine.checkpoint import epoch_checkpoint_name, load_model_state, save_checkpoint
 from causalvad.engine.config import check_train_config
 from causalvad.engine.ego_dropout import drop_ego_status, ego_dropout_mask
 from causalvad.engine.precision import autocast
@@ -314,8 +314,8 @@ def train(cfg: RunConfig, data_dir, out_dir, resume: bool = False, dictionary_pa
                 if step % cfg.train.checkpoint_every_steps == 0 and step % steps_per_epoch and step < total_steps:
                     checkpoint("last.pt")
             end_of_epoch = step % steps_per_epoch == 0 or step >= total_steps
+            epoch_done = (step - 1) // steps_per_epoch + 1
             if end_of_epoch and (val_store is not None or holdout is not None) and info.is_main:
-                epoch_done = (step - 1) // steps_per_epoch + 1
                 if epoch_done % cfg.train.val_every_epochs == 0 or step >= total_steps:
                     # val: logged for the curves only; it never chooses a checkpoint
                     scores = evaluate_loss(model, val_store, cfg, info.device) if val_store is not None else {}
@@ -328,6 +328,8 @@ def train(cfg: RunConfig, data_dir, out_dir, resume: bool = False, dictionary_pa
                             tb.add_scalar(k, v, step)
                     if holdout is not None and selection.offer(scores["holdout/plan_l2"], step):
                         checkpoint(SELECTED_NAME)
+            if step % steps_per_epoch == 0 and cfg.train.keep_epochs:  # whole epochs only
+                checkpoint(epoch_checkpoint_name(epoch_done))
             checkpoint("last.pt")
     except RuntimeError as e:
         if info.world_size == 1 or isinstance(e, NonFiniteLossError):
