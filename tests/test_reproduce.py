@@ -76,17 +76,24 @@ def test_a_second_run_redoes_no_finished_stage(smoke_run, tmp_path):
 
 
 @pytest.mark.slow
-def test_full_adds_the_three_ablations(smoke_run, tmp_path):
+def test_full_adds_the_four_ablations(smoke_run, tmp_path):
     out, _ = _own_copy(smoke_run, tmp_path)
-    reproduce("smoke", out, full=True, progress=False)
+    report = reproduce("smoke", out, full=True, progress=False)
     tables = json.loads((out / "tables.json").read_text())
     assert set(tables["ablation_modules"]) == {"PDM only", "IDM only", "PDM + IDM"}
     assert set(tables["ablation_dictionary_size"]) == {"(5,2,3)", "(10,3,6)", "(20,5,10)"}
     assert set(tables["ablation_clustering"]) == {"kmeans", "kmedoids", "kmeans++"}
+    assert set(tables["ablation_collect"]) == {"all", "confident", "matched"}
     # the default variant is the main CausalVAD run, not a second training of it
     main = tables["main"]["CausalVAD"]
     assert tables["ablation_modules"]["PDM + IDM"] == {"L2": main["L2"], "collision": main["collision"]}
     assert (out / "runs" / "ablation-pdm-k10-3-6-kmeans++-s0" / "summary.json").exists()
+    assert tables["ablation_collect"]["all"] == tables["ablation_modules"]["PDM + IDM"]
+    for rule in ("confident", "matched"):  # each trained on a dictionary of its own
+        run = out / "runs" / f"ablation-both-k10-3-6-kmeans++-{rule}-s0"
+        assert f"collect: {rule}" in (run / "config.yaml").read_text()
+        assert (out / "dictionaries" / f"k10-3-6-kmeans++-{rule}-s0.safetensors").exists()
+    assert "which queries the dictionary clusters" in report.read_text()
     # --full: the heuristic de-confounders are trained, audited and compared; the closed loop and highway-env run
     assert {"VAD, no ego status", "VAD, ego dropout 0.5"} <= set(tables["audit"]["planners"])
     assert "ego_status: none" in (out / "runs" / "ego-none-s0" / "config.yaml").read_text()
@@ -166,6 +173,8 @@ def test_dictionary_files_are_named_for_the_sizes_they_were_built_with(tmp_path)
     assert dictionary_path(tmp_path, default) == tmp_path / "dictionaries" / "k10-3-6-kmeans++-s2.safetensors"
     other = apply_overrides(default, ["scis.k=[5,3,6]", "scis.algorithm=kmedoids"])
     assert dictionary_path(tmp_path, other).name == "k5-3-6-kmedoids-s2.safetensors"
+    confident = apply_overrides(default, ["scis.collect=confident"])  # never the cached file of another rule
+    assert dictionary_path(tmp_path, confident).name == "k10-3-6-kmeans++-confident-s2.safetensors"
 
 
 def test_the_ablation_row_that_reuses_causalvad_follows_the_base_config():
@@ -178,3 +187,5 @@ def test_the_ablation_row_that_reuses_causalvad_follows_the_base_config():
     small = apply_overrides(default, ["scis.k=[5,3,6]"])
     assert not is_causalvad_variant(small, "both", (10, 3, 6), "kmeans++")  # trained as an ablation of its own
     assert is_causalvad_variant(small, "both", [5, 3, 6], "kmeans++")
+    assert not is_causalvad_variant(default, "both", (10, 3, 6), "kmeans++", "confident")
+    assert is_causalvad_variant(apply_overrides(default, ["scis.collect=matched"]), "both", (10, 3, 6), "kmeans++", "matched")

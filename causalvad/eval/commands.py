@@ -47,7 +47,7 @@ def add_eval_commands(sub) -> None:
     p.add_argument("--preset", choices=("smoke", "nano"), default="nano")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--seeds", type=int, default=1, help="train N seeds of each model and report mean +- std")
-    p.add_argument("--full", action="store_true", help="also the ablations (PDM/IDM, dictionary sizes, clustering algorithms), "
+    p.add_argument("--full", action="store_true", help="also the ablations (PDM/IDM, dictionary sizes, clustering algorithms, which queries the dictionary clusters), "
                                                        "the heuristic de-confounders and the closed loop at 100 routes")
     p.add_argument("--closed-loop", action="store_true", help="also the closed-loop and zero-shot tables (20 routes; --full: 100); "
                                                          "every planner but CausalVAD is driven while CausalVAD trains (make demo sets it)")

@@ -96,7 +96,8 @@ def write_report(out: Path, tables: dict, stds: dict, meta: dict, figures: dict)
         lines.append(f"| {method} | {cell['parameters_M']:.3f} | {cell['latency_ms']:.1f} | {cell['FPS']:.1f} |")
     for key, title in (("ablation_modules", "Ablation: intervention modules"),
                        ("ablation_dictionary_size", "Ablation: dictionary sizes (k_o, k_m, k_a)"),
-                       ("ablation_clustering", "Ablation: clustering algorithm")):
+                       ("ablation_clustering", "Ablation: clustering algorithm"),
+                       ("ablation_collect", "Ablation: which queries the dictionary clusters (scis.collect)")):
         if key in tables:
             lines += ["", f"## {title} (split: val)", "", *_planning_rows(tables[key], stds[key], seeds)]
     if "closed_loop" in tables:

@@ -43,6 +43,7 @@ DEFAULT_DICTIONARY = ((10, 3, 6), "kmeans++")
 ABLATION_MODES = {"PDM only": "pdm", "IDM only": "idm", "PDM + IDM": "both"}
 ABLATION_SIZES = ((5, 2, 3), (10, 3, 6), (20, 5, 10))
 ABLATION_ALGORITHMS = ("kmeans", "kmedoids", "kmeans++")
+ABLATION_COLLECT = ("all", "confident", "matched")  # which queries the dictionary clusters (scis.collect)
 HIGHWAY_EPISODES = {"smoke": (1, ("intersection-v1",)), "nano": (10, ("intersection-v1", "roundabout-v0", "merge-v0", "highway-v0"))}
 CLOSED_LOOP_ROUTES = {"smoke": {False: 2, True: 3}, "nano": {False: 20, True: 100}}  # routes per planner: {full: routes}
 
@@ -399,29 +400,33 @@ def _cost_table(cfg, evaluator: _Evaluator, runs: dict) -> dict:
     return cost
 
 
-def is_causalvad_variant(base_cfg, mode: str, k, algorithm: str) -> bool:
+def is_causalvad_variant(base_cfg, mode: str, k, algorithm: str, collect: str = "all") -> bool:
     """Whether an ablation variant is the CausalVAD that ``reproduce`` trains anyway (both modules,
-    the base config's dictionary sizes and algorithm), so its row reuses those runs."""
-    return (mode, tuple(k), algorithm) == ("both", tuple(base_cfg.scis.k), base_cfg.scis.algorithm)
+    the base config's dictionary sizes, algorithm and collection rule), so its row reuses those runs."""
+    return (mode, tuple(k), algorithm, collect) == ("both", tuple(base_cfg.scis.k), base_cfg.scis.algorithm, base_cfg.scis.collect)
 
 
 def _ablations(base_cfg, world: Path, out: Path, evaluator: _Evaluator, runs: dict, train_jobs,
                progress: bool) -> dict:
-    """PDM/IDM, dictionary sizes and clustering algorithms; each a CausalVAD trained from scratch
-    (all of them through ``train_jobs``, side by side under ``--jobs``, once their dictionaries exist)."""
-    variants = {("ablation_modules", label): (mode, *DEFAULT_DICTIONARY) for label, mode in ABLATION_MODES.items()}
-    variants.update({("ablation_dictionary_size", f"({k[0]},{k[1]},{k[2]})"): ("both", k, DEFAULT_DICTIONARY[1])
+    """PDM/IDM, dictionary sizes, clustering algorithms and which queries the dictionary clusters;
+    each a CausalVAD trained from scratch (all of them through ``train_jobs``, side by side under
+    ``--jobs``, once their dictionaries exist)."""
+    k0, algorithm0 = DEFAULT_DICTIONARY
+    collect0 = base_cfg.scis.collect
+    variants = {("ablation_modules", label): (mode, k0, algorithm0, collect0) for label, mode in ABLATION_MODES.items()}
+    variants.update({("ablation_dictionary_size", f"({k[0]},{k[1]},{k[2]})"): ("both", k, algorithm0, collect0)
                      for k in ABLATION_SIZES})
-    variants.update({("ablation_clustering", algorithm): ("both", DEFAULT_DICTIONARY[0], algorithm)
-                     for algorithm in ABLATION_ALGORITHMS})
-    trained: dict = {}  # (mode, k, algorithm) -> (name, [(seed, run)]); the default variant is CausalVAD itself
+    variants.update({("ablation_clustering", algorithm): ("both", k0, algorithm, collect0) for algorithm in ABLATION_ALGORITHMS})
+    variants.update({("ablation_collect", collect): ("both", k0, algorithm0, collect) for collect in ABLATION_COLLECT})
+    trained: dict = {}  # (mode, k, algorithm, collect) -> (name, [(seed, run)]); the default variant is CausalVAD itself
     jobs: list[TrainingJob] = []
-    for mode, k, algorithm in dict.fromkeys(variants.values()):
-        if is_causalvad_variant(base_cfg, mode, k, algorithm):
+    for mode, k, algorithm, collect in dict.fromkeys((m, tuple(k), a, c) for m, k, a, c in variants.values()):
+        if is_causalvad_variant(base_cfg, mode, k, algorithm, collect):
             continue
-        variant = [f"scis.k=[{','.join(map(str, k))}]", f"scis.algorithm={algorithm}", f"scis.mode={mode}"]
+        variant = [f"scis.k=[{','.join(map(str, k))}]", f"scis.algorithm={algorithm}", f"scis.collect={collect}",
+                   f"scis.mode={mode}"]
         tag = apply_overrides(base_cfg, variant).scis.dictionary_tag
-        name, items = trained.setdefault((mode, tuple(k), algorithm), (f"ablation-{mode}-{tag}", []))
+        name, items = trained.setdefault((mode, k, algorithm, collect), (f"ablation-{mode}-{tag}", []))
         for seed, vad in runs["VAD"]:
             cfg = apply_overrides(base_cfg, [*variant, f"scis.seed={seed}", f"train.seed={seed}"])
             dictionary = _dictionary_stage(vad, world, dictionary_path(out, cfg), cfg, progress)
@@ -429,8 +434,8 @@ def _ablations(base_cfg, world: Path, out: Path, evaluator: _Evaluator, runs: di
             items.append((seed, jobs[-1].run))
     train_jobs(jobs)
 
-    result = {"ablation_modules": {}, "ablation_dictionary_size": {}, "ablation_clustering": {}}
-    for (table, label), (mode, k, algorithm) in variants.items():
-        name, items = trained.get((mode, tuple(k), algorithm), ("CausalVAD", runs["CausalVAD"]))
+    result = {"ablation_modules": {}, "ablation_dictionary_size": {}, "ablation_clustering": {}, "ablation_collect": {}}
+    for (table, label), (mode, k, algorithm, collect) in variants.items():
+        name, items = trained.get((mode, tuple(k), algorithm, collect), ("CausalVAD", runs["CausalVAD"]))
         result[table][label] = _planning_cell([evaluator.metrics(name, s, run, "val") for s, run in items])
     return result

@@ -147,8 +147,11 @@ class SCISConfig:
 
     @property
     def dictionary_tag(self) -> str:
-        """The dictionary's part of its file names: sizes and algorithm, e.g. ``k10-3-6-kmeans++``."""
-        return f"k{'-'.join(map(str, self.k))}-{self.algorithm}"
+        """The dictionary's part of its file names: sizes, algorithm and, unless it is ``all``, the
+        collection rule, e.g. ``k10-3-6-kmeans++`` or ``k10-3-6-kmeans++-confident`` (so two rules
+        never share a cached file, and dictionaries named before the rule existed keep their names)."""
+        rule = "" if self.collect == "all" else f"-{self.collect}"
+        return f"k{'-'.join(map(str, self.k))}-{self.algorithm}{rule}"
 
     @property
     def uses_pdm(self) -> bool:
