@@ -30,12 +30,13 @@ FINAL = "last.pt"
 SELECTED = "selected.pt"
 LEGACY_BEST = "best.pt"
 
+#: a checkpoint selected on KEY must not be scored on these splits
+SCORED_SPLITS_OF_SELECTION = {"val": ("val",), "train_holdout": ("train",)}
+
 
 def epoch_checkpoint_name(epoch: int) -> str:
     """The file ``train.keep_epochs`` writes at the end of epoch ``epoch`` (1-based)."""
     return f"epoch-{epoch:03d}.pt"
-#: a checkpoint selected on KEY must not be scored on these splits
-SCORED_SPLITS_OF_SELECTION = {"val": ("val",), "train_holdout": ("train",)}
 
 
 class CheckpointError(ValueError):
