@@ -31,23 +31,29 @@ import torch
 MAX_DIST_M = 2.0
 
 
-def match_predicted_agents(pred_xy: np.ndarray, pred_scores: np.ndarray, gt_xy: np.ndarray, max_dist_m: float = MAX_DIST_M) -> np.ndarray:
-    """pred_xy (Q, 2) m, pred_scores (Q,), gt_xy (N, 2) m -> (Q,) bool: matched to a GT box.
+def match_indices(pred_xy: np.ndarray, pred_scores: np.ndarray, gt_xy: np.ndarray, max_dist_m: float = MAX_DIST_M) -> np.ndarray:
+    """pred_xy (Q, 2) m, pred_scores (Q,), gt_xy (N, 2) m -> (Q,) int64: the GT box each
+    prediction is matched to, -1 for none.
 
     Greedy by descending score (ties: lower index first); each prediction takes the nearest
     still-unmatched GT centre within ``max_dist_m``."""
     pred_xy, gt_xy = np.asarray(pred_xy, np.float64).reshape(-1, 2), np.asarray(gt_xy, np.float64).reshape(-1, 2)
-    matched = np.zeros(len(pred_xy), dtype=bool)
+    gt_of = np.full(len(pred_xy), -1, dtype=np.int64)
     free = np.ones(len(gt_xy), dtype=bool)
     if len(gt_xy) == 0:
-        return matched
+        return gt_of
     dist = np.linalg.norm(pred_xy[:, None] - gt_xy[None], axis=-1)  # (Q, N)
     for q in np.argsort(-np.asarray(pred_scores, np.float64), kind="stable"):
         d = np.where(free, dist[q], np.inf)
         g = int(np.argmin(d))
         if d[g] <= max_dist_m:
-            matched[q], free[g] = True, False
-    return matched
+            gt_of[q], free[g] = g, False
+    return gt_of
+
+
+def match_predicted_agents(pred_xy: np.ndarray, pred_scores: np.ndarray, gt_xy: np.ndarray, max_dist_m: float = MAX_DIST_M) -> np.ndarray:
+    """(Q,) bool: the predictions ``match_indices`` matches to a GT box."""
+    return match_indices(pred_xy, pred_scores, gt_xy, max_dist_m) >= 0
 
 
 def attention_stats(attention: np.ndarray, matched: np.ndarray) -> dict:

@@ -7,7 +7,9 @@ DESCRIPTION = (
     "matched to ground-truth agents (beside the share uniform attention would give, its entropy and largest weight), "
     "and how far the plan moves (m) when those matched agents' queries are zeroed at the agents_before_planning "
     "site. Means with 95 % scene-bootstrap intervals. A planner that reads the agents puts more than the uniform "
-    "share on them and moves when they are removed. Scores the run's final last.pt."
+    "share on them and moves when they are removed. With --probe-frames, ridge probes fit on train say whether the "
+    "agent queries entering planning hold the agents' position, speed and braking at all (R^2 on each split). "
+    "Scores the run's final last.pt."
 )
 
 
@@ -20,6 +22,9 @@ def add_agent_use_command(sub) -> None:
     p.add_argument("--limit", type=int, default=0, help="first N frames of each split (0 = all)")
     p.add_argument("--pairs", default=None, help="paired-intervention folder (causalvad interventions): add the site mediation of each")
     p.add_argument("--interventions", nargs="+", default=None, help="with --pairs: these interventions only (default: all)")
+    p.add_argument("--probe-frames", type=int, default=0,
+                   help="also probe what the agent queries entering planning hold (agent_probe.py): ridge regressions "
+                        "fit on the first N train frames, R^2 on each split (0 = no probe; 2000 is plenty)")
     p.add_argument("--max-dist", type=float, default=2.0, help="m: centre distance within which a prediction matches a GT agent")
     p.add_argument("--out", default=None, help="JSON file for the summaries")
     p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap")
@@ -51,6 +56,21 @@ def format_mediation(name: str, summaries: dict, kinds: dict) -> str:
         cells = "".join(f"{fmt_number(s[c]['value'])} [{fmt_number(s[c]['ci'][0])}, {fmt_number(s[c]['ci'][1])}]".rjust(26)
                         for c in MEDIATION_KEYS)
         lines.append(f"{intervention:<22}{kinds[intervention]:>9}{s['pairs']:>7}{cells}")
+    return "\n".join(lines)
+
+
+def format_probe(name: str, probe: dict) -> str:
+    from causalvad.audit.agent_probe import PROBE_TARGETS
+    from causalvad.audit.compare import fmt_number
+
+    fit = probe["fit"]
+    lines = [f"what the agent queries entering planning hold, {name}: R^2 of ridge probes fit on {fit['rows']} matched agents "
+             f"of the first {fit['frames']} {fit['split']} frames (query: the site's input; decoded: the model's own "
+             "estimates of the same quantities, from its detection and motion outputs for that query)",
+             f"{'split':<22}{'features':>9}" + "".join(f"{t:>14}" for t in PROBE_TARGETS)]
+    for split, s in probe["splits"].items():
+        for kind in ("query", "decoded"):
+            lines.append(f"{split:<22}{kind:>9}" + "".join(f"{fmt_number(s[kind][t]['r2'])}".rjust(14) for t in PROBE_TARGETS))
     return "\n".join(lines)
 
 
@@ -92,6 +112,8 @@ def _cmd_agent_use(args) -> int:
 
     from causalvad.engine.inference import load_trained
 
+    if args.probe_frames < 0:
+        raise ValueError(f"--probe-frames is {args.probe_frames}; expected 0 (no probe) or a number of train frames")
     if args.max_dist <= 0:
         raise ValueError(f"--max-dist is {args.max_dist}; expected a distance > 0 (m)")
     kinds = _intervention_kinds(args.pairs, args.interventions)
@@ -104,6 +126,13 @@ def _cmd_agent_use(args) -> int:
         summaries[split] = summarize_agent_use(arrays, seed=args.seed)
     print(format_agent_use(str(checkpoint), summaries))
     result = {"checkpoint": str(checkpoint), "splits": summaries}
+    if args.probe_frames:
+        from causalvad.audit.agent_probe import agent_probe
+
+        scored = {split: open_store(args.data, split) for split in args.splits}
+        result["probe"] = agent_probe(model, open_store(args.data, "train"), scored, fit_limit=args.probe_frames,
+                                      limit=args.limit, max_dist_m=args.max_dist, progress=not args.quiet)
+        print(format_probe(str(checkpoint), result["probe"]))
     if kinds:
         result["mediation"] = _mediation(model, args.pairs, kinds, args.seed, not args.quiet)
         result["intervention_kinds"] = kinds
