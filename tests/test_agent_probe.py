@@ -8,15 +8,6 @@ import pytest
 from audit_pairs import smoke_world_and_run
 
 from causalvad.audit.agent_probe import PROBE_TARGETS, Probe, agent_targets, decoded_features, r2
-from causalvad.audit.agent_use import match_indices
-
-
-def test_match_indices_name_the_gt_box_each_prediction_takes():
-    pred = np.array([[0.0, 0.0], [0.5, 0.0], [10.0, 0.0], [20.0, 0.0]])
-    scores = np.array([0.2, 0.9, 0.5, 0.8])
-    gt = np.array([[0.4, 0.0], [10.0, 2.5], [21.0, 0.0]])
-    assert match_indices(pred, scores, gt).tolist() == [-1, 0, -1, 2]
-    assert match_indices(pred, scores, gt, max_dist_m=3.0).tolist() == [-1, 0, 1, 2]
 
 
 def test_targets_by_hand():

@@ -11,7 +11,8 @@ from audit_pairs import smoke_world_and_run
 from causalvad.audit.agent_use import (
     agent_use,
     attention_stats,
-    match_predicted_agents,
+    lead_index,
+    match_indices,
     summarize_agent_use,
 )
 from causalvad.data.store import open_store
@@ -26,9 +27,15 @@ def test_matching_is_greedy_by_score_one_to_one_within_the_distance():
     scores = np.array([0.2, 0.9, 0.5, 0.8])
     gt = np.array([[0.4, 0.0], [10.0, 2.5], [21.0, 0.0]])
     # query 1 (score 0.9) takes GT 0; query 0 (0.2) finds it taken; query 2 is 2.5 m from GT 1: too far
-    assert match_predicted_agents(pred, scores, gt).tolist() == [False, True, False, True]
-    assert match_predicted_agents(pred, scores, gt, max_dist_m=3.0).tolist() == [False, True, True, True]
-    assert match_predicted_agents(pred, scores, np.zeros((0, 2))).tolist() == [False] * 4
+    assert match_indices(pred, scores, gt).tolist() == [-1, 0, -1, 2]
+    assert match_indices(pred, scores, gt, max_dist_m=3.0).tolist() == [-1, 0, 1, 2]
+    assert match_indices(pred, scores, np.zeros((0, 2))).tolist() == [-1] * 4
+
+
+def test_the_lead_is_the_nearest_agent_ahead_in_the_lane():
+    gt = np.array([[0.0, -5.0], [3.0, 4.0], [1.0, 12.0], [-0.5, 8.0], [0.0, 40.0]])
+    assert lead_index(gt) == 3  # behind, next lane, farther, nearest ahead in the lane, out of range
+    assert lead_index(gt[[0, 1, 4]]) == -1 and lead_index(np.zeros((0, 2))) == -1
 
 
 def test_attention_stats_by_hand():
@@ -46,10 +53,12 @@ def test_attention_stats_by_hand():
 def test_summary_means_skip_nan_and_count_frames():
     arrays = {"scene": np.array(["a", "a", "b", "c"]), "matched": np.array([1, 0, 2, 1]),
               "share_matched": np.array([0.1, 0.0, 0.3, 0.2]), "uniform_share": np.array([0.1, 0.0, 0.2, 0.1]),
-              "entropy": np.ones(4), "max_weight": np.ones(4), "removed_m": np.array([1.0, np.nan, 2.0, 3.0])}
+              "entropy": np.ones(4), "max_weight": np.ones(4), "removed_m": np.array([1.0, np.nan, 2.0, 3.0]),
+              "lead_weight": np.array([np.nan, np.nan, 4.0, np.nan])}
     s = summarize_agent_use(arrays, replicates=200)
     assert s["frames"] == 4 and s["frames_with_agent"] == 3 and s["mean_matched"] == 1.0
     assert s["removed_m"]["value"] == 2.0 and s["removed_m"]["frames"] == 3
+    assert s["lead_weight"]["value"] == 4.0 and s["lead_weight"]["frames"] == 1
     lo, hi = s["removed_m"]["ci"]
     assert 1.0 <= lo <= 2.0 <= hi <= 3.0
 
@@ -64,6 +73,8 @@ def test_agent_use_on_a_smoke_run(tmp_path_factory):
     none = out["matched"] == 0
     assert np.all(np.isnan(out["removed_m"][none])) and np.all(out["removed_m"][~none] >= 0)
     assert np.allclose(out["share_matched"][none], 0.0)
+    lead = out["lead_weight"][np.isfinite(out["lead_weight"])]
+    assert np.all(lead >= 0) and np.all(np.isnan(out["lead_weight"][none]))
 
 
 def _model(**changes):

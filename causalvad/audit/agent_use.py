@@ -12,6 +12,10 @@ Per scored frame, from one clean pass and one ablated pass through the planning 
                        over the matched queries, in [0, 1]
   uniform_share        matched / Q: the share uniform attention would give (the bar to beat)
   entropy, max_weight  of the ego-agent attention (nats; the maximum is ln Q)
+  lead_weight          Q × the weight on the query matched to the lead, the nearest ground-truth
+                       agent ahead in the ego's lane (``lead_index``): 1 is uniform attention.
+                       The lead is the agent a braking decision most often hangs on. NaN where
+                       no lead is there or no query is matched to it.
   removed_m            mean over the 6 steps of ‖plan' − plan‖ (m) when the matched agents'
                        queries are zeroed at the ``agents_before_planning`` site, at every
                        call of it (the other queries, and everything upstream, unchanged).
@@ -28,7 +32,11 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from causalvad.world.roads import LANE_WIDTH
+
 MAX_DIST_M = 2.0
+LANE_HALF_WIDTH_M = LANE_WIDTH / 2
+LEAD_RANGE_M = 30.0
 
 
 def match_indices(pred_xy: np.ndarray, pred_scores: np.ndarray, gt_xy: np.ndarray, max_dist_m: float = MAX_DIST_M) -> np.ndarray:
@@ -51,9 +59,12 @@ def match_indices(pred_xy: np.ndarray, pred_scores: np.ndarray, gt_xy: np.ndarra
     return gt_of
 
 
-def match_predicted_agents(pred_xy: np.ndarray, pred_scores: np.ndarray, gt_xy: np.ndarray, max_dist_m: float = MAX_DIST_M) -> np.ndarray:
-    """(Q,) bool: the predictions ``match_indices`` matches to a GT box."""
-    return match_indices(pred_xy, pred_scores, gt_xy, max_dist_m) >= 0
+def lead_index(gt_xy: np.ndarray, half_width_m: float = LANE_HALF_WIDTH_M, range_m: float = LEAD_RANGE_M) -> int:
+    """gt_xy (N, 2) m, ego frame -> the nearest agent with |x| < ``half_width_m`` and
+    0 < y < ``range_m`` (a straight corridor: on a curve it misses a lead the lane bends to), or -1."""
+    xy = np.asarray(gt_xy, np.float64).reshape(-1, 2)
+    ahead = np.flatnonzero((np.abs(xy[:, 0]) < half_width_m) & (xy[:, 1] > 0) & (xy[:, 1] < range_m))
+    return int(ahead[np.argmin(xy[ahead, 1])]) if len(ahead) else -1
 
 
 def attention_stats(attention: np.ndarray, matched: np.ndarray) -> dict:
@@ -74,7 +85,7 @@ def attention_stats(attention: np.ndarray, matched: np.ndarray) -> dict:
 def agent_use(model, store, limit: int = 0, max_dist_m: float = MAX_DIST_M, progress: bool = False) -> dict:
     """Per-frame arrays over the first ``limit`` frames of ``store`` (0 = all): token, matched
     (F,) count, share_matched, uniform_share, entropy, max_weight, removed_m (NaN where no agent
-    is matched), scene."""
+    is matched), lead_weight (NaN where no lead is matched), scene."""
     from causalvad.audit.reliance import displacement, plans_with_site_inputs, record_site_inputs
 
     predictions, banks = record_site_inputs(model, store, limit=limit, progress=progress)
@@ -82,16 +93,24 @@ def agent_use(model, store, limit: int = 0, max_dist_m: float = MAX_DIST_M, prog
     samples = [store[i] for i in range(n)]
     if [s.token for s in samples] != [str(t) for t in predictions["token"]]:
         raise RuntimeError("agent use: predictions are not in store order")
-    matched = np.stack([match_predicted_agents(predictions["det_boxes"][i, :, :2], predictions["det_scores"][i], s.boxes[:, :2], max_dist_m)
-                        for i, s in enumerate(samples)])
+    gt_of = np.stack([match_indices(predictions["det_boxes"][i, :, :2], predictions["det_scores"][i], s.boxes[:, :2], max_dist_m)
+                      for i, s in enumerate(samples)])
+    matched = gt_of >= 0
+    attention = predictions["ego_agent_attention"]
+    lead_weight = np.full(n, np.nan)
+    for i, s in enumerate(samples):
+        lead = lead_index(s.boxes[:, :2])
+        q = np.flatnonzero((gt_of[i] == lead) & (lead >= 0))
+        if len(q):
+            lead_weight[i] = attention[i, q[0]] * attention.shape[1]
     agents = banks["agents"]  # (F, C, Q, D): every call of the site (SparseDrive: each layer / stage) loses the matched agents
     removed_bank = agents.masked_fill(torch.from_numpy(matched)[:, None, :, None], 0.0)
     removed = plans_with_site_inputs(model, store, "agents", removed_bank, np.arange(n), limit=limit)
     moved = displacement(predictions["plan"], removed)
     has_agent = matched.any(1)
-    out = attention_stats(predictions["ego_agent_attention"], matched)
+    out = attention_stats(attention, matched)
     out.update(token=predictions["token"], scene=np.array([s.scene for s in samples], dtype=np.str_),
-               matched=matched.sum(1), removed_m=np.where(has_agent, moved, np.nan))
+               matched=matched.sum(1), removed_m=np.where(has_agent, moved, np.nan), lead_weight=lead_weight)
     return out
 
 
@@ -107,7 +126,7 @@ def scene_mean_interval(values: np.ndarray, scenes: np.ndarray, replicates: int,
     return {"value": est["value"], "ci": [np.nan if c is None else c for c in est["ci"]]}
 
 
-SUMMARY_KEYS = ("share_matched", "uniform_share", "entropy", "max_weight", "removed_m")
+SUMMARY_KEYS = ("share_matched", "uniform_share", "entropy", "max_weight", "removed_m", "lead_weight")
 
 
 def summarize_agent_use(arrays: dict, replicates: int = 1000, seed: int = 0) -> dict:

@@ -36,8 +36,9 @@ def add_agent_use_command(sub) -> None:
 def format_agent_use(name: str, summaries: dict) -> str:
     from causalvad.audit.compare import fmt_number
 
-    cols = ("share_matched", "uniform_share", "entropy", "max_weight", "removed_m")
-    lines = [f"agent use of {name} (mean [95 % scene-bootstrap interval]; removed_m over frames with a matched agent)",
+    cols = ("share_matched", "uniform_share", "entropy", "max_weight", "removed_m", "lead_weight")
+    lines = [f"agent use of {name} (mean [95 % scene-bootstrap interval]; removed_m over frames with a matched agent; "
+             "lead_weight: Q x the weight on the lead ahead in the ego's lane, 1 = uniform, over frames with a matched lead)",
              f"{'split':<22}{'frames':>7}{'matched':>9}" + "".join(f"{c:>26}" for c in cols)]
     for split, s in summaries.items():
         cells = "".join(f"{fmt_number(s[c]['value'])} [{fmt_number(s[c]['ci'][0])}, {fmt_number(s[c]['ci'][1])}]".rjust(26) for c in cols)
