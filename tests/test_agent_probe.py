@@ -80,8 +80,8 @@ def test_agent_use_with_a_probe_on_a_smoke_run(tmp_path_factory, capsys):
     probe = json.loads(out.read_text())["probe"]
     assert probe["fit"]["split"] == "train" and probe["fit"]["frames"] == 16 and probe["fit"]["rows"] >= 2
     val = probe["splits"]["val"]
-    assert val["frames"] == 12 and set(val) == {"frames", "query", "decoded"}
-    assert val["query"]["x"]["rows"] == val["decoded"]["x"]["rows"]
-    assert "what the agent queries entering planning hold" in capsys.readouterr().out
+    assert val["frames"] == 12 and set(val) == {"frames", "objects", "agents", "decoded"}
+    assert val["agents"]["x"]["rows"] == val["objects"]["x"]["rows"] == val["decoded"]["x"]["rows"]
+    assert "what the agent path holds" in capsys.readouterr().out
     assert main(["agent-use", "--checkpoint", str(run), "--data", str(world), "--probe-frames", "-1"]) == 1
     assert "--probe-frames is -1" in capsys.readouterr().err

@@ -2,7 +2,9 @@
 
 The ego query can use only what reaches the ``agents_before_planning`` site. If a ridge
 regression reads an agent's speed and braking off its query there, the planner is handed the
-cause and does not use it; if not, the agent path loses it before planning.
+cause and does not use it; if not, the agent path loses it before planning. The probe is linear
+because the ego-agent attention takes each agent's content through a linear value projection
+(only its weight is a nonlinear function of the key).
 
 Rows: each predicted object query matched to a ground-truth agent (``agent_use.match_indices``).
 Targets, from that agent's ground truth (ego frame at t = 0):
@@ -14,10 +16,14 @@ Targets, from that agent's ground truth (ego frame at t = 0):
   travel_3s     ‖position at 3.0 s - position now‖ (m)
 
 A row whose agent lacks the 2.5 s or 3.0 s future position has NaN in the last two targets and
-is left out of them. Features: the query at the site's last call of the forward (VAD calls it
-once; SparseDrive once per stage), standardised on the fitting rows. The reference features are
-what the model decodes for the same query, as the same five quantities (``decoded_features``):
-what its detection and motion heads state explicitly.
+is left out of them. Three feature sets, each standardised on the fitting rows:
+
+  objects   the object query entering motion (``objects_before_motion``): what detection hands on
+  agents    the agent query entering planning (``agents_before_planning``, motion's output)
+  decoded   the model's own estimates of the five targets (``decoded_features``): what its
+            detection and motion heads state explicitly
+
+A site called more than once per forward (SparseDrive: once per stage) gives its last call.
 
 Ridge per target, its alpha picked by scene-grouped K-fold cross-validation on the fitting
 frames only (train); R^2 on each scored split, so nothing is selected on what is scored.
@@ -28,6 +34,7 @@ from __future__ import annotations
 import numpy as np
 
 PROBE_TARGETS = ("x", "y", "speed", "speed_change", "travel_3s")
+FEATURE_KINDS = ("objects", "agents", "decoded")
 ALPHAS = (1e-2, 1e-1, 1.0, 10.0, 100.0, 1000.0)
 STEP_S = 0.5
 
@@ -138,13 +145,13 @@ class Probe:
 
 def probe_rows(model, store, limit: int = 0, max_dist_m: float = 2.0, progress: bool = False) -> dict:
     """The matched (query, agent) rows of the first ``limit`` frames of ``store`` (0 = all):
-    query (n, D) at the agents site's last call, decoded (n, 5), targets (n, 5), scene (n,)."""
+    objects (n, D), agents (n, D), decoded (n, 5), targets (n, 5), scene (n,), and frames."""
     from causalvad.audit.agent_use import match_indices
     from causalvad.audit.reliance import record_site_inputs
 
-    predictions, banks = record_site_inputs(model, store, limit=limit, progress=progress)
-    queries = banks["agents"][:, -1].numpy()  # (F, Q, D)
-    rows = {"query": [], "decoded": [], "targets": [], "scene": []}
+    predictions, banks = record_site_inputs(model, store, limit=limit, progress=progress, also={"objects": "objects_before_motion"})
+    sites = {kind: banks[kind][:, -1].numpy() for kind in ("objects", "agents")}  # (F, Q, D) each
+    rows = {"objects": [], "agents": [], "decoded": [], "targets": [], "scene": []}
     for i, token in enumerate(predictions["token"]):
         sample = store[i]
         if sample.token != str(token):
@@ -154,12 +161,12 @@ def probe_rows(model, store, limit: int = 0, max_dist_m: float = 2.0, progress: 
         targets = agent_targets(sample.boxes, sample.velocities, sample.agent_future, sample.agent_future_mask)
         decoded = decoded_features(predictions["det_boxes"][i], predictions["det_velocities"][i],
                                    predictions["motion_trajs"][i], predictions["motion_scores"][i])
-        rows["query"].append(queries[i, hit])
+        for kind, queries in sites.items():
+            rows[kind].append(queries[i, hit])
         rows["decoded"].append(decoded[hit])
         rows["targets"].append(targets[gt_of[hit]])
         rows["scene"].append(np.full(len(hit), sample.scene, dtype=object))
-    d = queries.shape[-1]
-    return {"query": np.concatenate(rows["query"]).reshape(-1, d).astype(np.float64),
+    return {**{kind: np.concatenate(rows[kind]).reshape(-1, q.shape[-1]).astype(np.float64) for kind, q in sites.items()},
             "decoded": np.concatenate(rows["decoded"]).reshape(-1, len(PROBE_TARGETS)),
             "targets": np.concatenate(rows["targets"]).reshape(-1, len(PROBE_TARGETS)),
             "scene": np.concatenate(rows["scene"]).astype(np.str_), "frames": len(predictions["token"])}
@@ -169,12 +176,12 @@ def agent_probe(model, fit_store, scored_stores: dict, fit_limit: int = 2000, li
                 max_dist_m: float = 2.0, progress: bool = False) -> dict:
     """Fit the probes on ``fit_store``'s first ``fit_limit`` frames; score them on each of
     ``scored_stores`` ({split: store}, first ``limit`` frames). -> {'fit': {split, frames, rows,
-    alpha}, 'splits': {split: {'query': {target: {r2, rows}}, 'decoded': {...}}}}."""
+    alpha}, 'splits': {split: {frames, kind: {target: {r2, rows}}}}} for each kind of ``FEATURE_KINDS``."""
     fit = probe_rows(model, fit_store, limit=fit_limit, max_dist_m=max_dist_m, progress=progress)
     if len(fit["scene"]) < 2:
         raise ValueError(f"agent probe: {fit_store.split} gives {len(fit['scene'])} matched agents in its first "
                          f"{fit['frames']} frames; the probe needs at least 2")
-    probes = {kind: Probe().fit(fit[kind], fit["targets"], fit["scene"]) for kind in ("query", "decoded")}
+    probes = {kind: Probe().fit(fit[kind], fit["targets"], fit["scene"]) for kind in FEATURE_KINDS}
     out = {"fit": {"split": fit_store.split, "frames": fit["frames"], "rows": int(len(fit["scene"])),
                    "alpha": {kind: p.alpha for kind, p in probes.items()}}, "splits": {}}
     for split, store in scored_stores.items():

@@ -61,16 +61,16 @@ def format_mediation(name: str, summaries: dict, kinds: dict) -> str:
 
 
 def format_probe(name: str, probe: dict) -> str:
-    from causalvad.audit.agent_probe import PROBE_TARGETS
+    from causalvad.audit.agent_probe import FEATURE_KINDS, PROBE_TARGETS
     from causalvad.audit.compare import fmt_number
 
     fit = probe["fit"]
-    lines = [f"what the agent queries entering planning hold, {name}: R^2 of ridge probes fit on {fit['rows']} matched agents "
-             f"of the first {fit['frames']} {fit['split']} frames (query: the site's input; decoded: the model's own "
-             "estimates of the same quantities, from its detection and motion outputs for that query)",
+    lines = [f"what the agent path holds, {name}: R^2 of ridge probes fit on {fit['rows']} matched agents of the first "
+             f"{fit['frames']} {fit['split']} frames (objects: the query entering motion; agents: the query entering "
+             "planning; decoded: the model's own estimates of the same quantities)",
              f"{'split':<22}{'features':>9}" + "".join(f"{t:>14}" for t in PROBE_TARGETS)]
     for split, s in probe["splits"].items():
-        for kind in ("query", "decoded"):
+        for kind in FEATURE_KINDS:
             lines.append(f"{split:<22}{kind:>9}" + "".join(f"{fmt_number(s[kind][t]['r2'])}".rjust(14) for t in PROBE_TARGETS))
     return "\n".join(lines)
 

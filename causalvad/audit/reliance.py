@@ -208,21 +208,23 @@ def wrapped_sites(model, wrappers: dict):
             sites.set(name, module)
 
 
-def record_site_inputs(model, store, limit: int = 0, progress: bool = False) -> tuple[dict, dict]:
+def record_site_inputs(model, store, limit: int = 0, progress: bool = False, also: dict | None = None) -> tuple[dict, dict]:
     """(clean predictions of ``engine.inference.predict``, {input: (F, C, N, D) queries entering
-    its site: store frames, the C calls of a forward in order})."""
+    its site: store frames, the C calls of a forward in order}) for the inputs of ``SITE_OF`` and
+    of ``also`` ({input: site name}, e.g. {"objects": "objects_before_motion"})."""
     from causalvad.engine.inference import predict
 
     n = frame_count(store, limit)
     frames = forward_frames(model, store, n)
     clock, plans = ForwardClock(), []
+    recorded = {**SITE_OF, **(also or {})}
     with counting_forwards(model, clock, plans), \
-            wrapped_sites(model, {site: lambda s: QueryRecorder(s, clock) for site in SITE_OF.values()}) as rec:
+            wrapped_sites(model, {site: lambda s: QueryRecorder(s, clock) for site in recorded.values()}) as rec:
         predictions = predict(model, store, batch_size=BATCH_SIZE, limit=limit, progress=progress)
     if len(plans) != len(frames) or any(not np.array_equal(p.numpy(), predictions["plan"][fr], equal_nan=True) for p, fr in zip(plans, frames)):
         raise RuntimeError(f"reliance: predict's {len(plans)} forward passes do not cover the frames in the order "
                            f"forward_frames expects ({len(frames)} passes); the replay would mix frames up")
-    return predictions, {key: rec[site].bank(frames, n, site) for key, site in SITE_OF.items()}
+    return predictions, {key: rec[site].bank(frames, n, site) for key, site in recorded.items()}
 
 
 def plans_with_site_inputs(model, store, target: str, bank: torch.Tensor | None, order: np.ndarray | None,
