@@ -33,10 +33,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from causalvad.geometry import STEP_S
+
 PROBE_TARGETS = ("x", "y", "speed", "speed_change", "travel_3s")
 FEATURE_KINDS = ("objects", "agents", "decoded")
 ALPHAS = (1e-2, 1e-1, 1.0, 10.0, 100.0, 1000.0)
-STEP_S = 0.5
 
 
 def agent_targets(boxes: np.ndarray, velocities: np.ndarray, future: np.ndarray, future_mask: np.ndarray) -> np.ndarray:
