@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from audit_pairs import smoke_world_and_run
 
-from causalvad.audit.agent_probe import PROBE_TARGETS, Probe, agent_targets, decoded_features, r2
+from causalvad.audit.agent_probe import PROBE_TARGETS, Probe, agent_targets, decoded_features, r2, r2_interval
 
 
 def test_targets_by_hand():
@@ -47,6 +47,19 @@ def test_r2_by_hand():
     assert np.isnan(r2(np.array([2.0, 2.0]), np.array([1.0, 3.0]), 2.0))
 
 
+def test_r2_interval_resamples_scenes_as_a_ratio_of_sums():
+    # scene a: SSE 0.5 of SST 2; scene b: SSE 2 of SST 8; every draw of scenes gives R^2 = 0.75
+    y, fitted = np.array([0.0, 2.0, -1.0, 3.0]), np.array([0.5, 1.5, 0.0, 2.0])
+    scenes = np.array(["a", "a", "b", "b"])
+    assert r2(y, fitted, 1.0) == pytest.approx(0.75)
+    lo, hi = r2_interval(y, fitted, 1.0, scenes, replicates=200)
+    assert lo == pytest.approx(0.75) and hi == pytest.approx(0.75)
+    # scene b alone fits worse (SSE 4 of SST 8): the interval then spans the two scenes' values
+    lo, hi = r2_interval(y, np.array([0.5, 1.5, 1.0, 3.0]), 1.0, scenes, replicates=200)
+    assert lo == pytest.approx(0.5) and hi == pytest.approx(0.75)
+    assert np.isnan(r2_interval(y, fitted, 1.0, np.array(["a"] * 4))).all()
+
+
 def _data(rng, n):
     x = rng.normal(size=(n, 8)) * np.arange(1, 9)  # unequal scales: the probe standardises
     y = np.stack([x[:, 0] - 2 * x[:, 3], 3 * x[:, 7] + 1.0, rng.normal(size=n),  # the third is unrelated to x
@@ -59,10 +72,13 @@ def test_the_probe_reads_what_is_linear_in_the_features_and_not_what_is_not():
     x, y, groups = _data(rng, 2000)
     y[::7, 4] = np.nan  # missing targets are left out of that target only
     probe = Probe().fit(x, y, groups)
-    xs, ys, _ = _data(rng, 500)
-    s = probe.score(xs, ys)
+    xs, ys, scenes = _data(rng, 500)
+    s = probe.score(xs, ys, scenes, replicates=200)
     for name in ("x", "y", "speed_change", "travel_3s"):
         assert s[name]["r2"] > 0.99, name
+    for name in PROBE_TARGETS:
+        lo, hi = s[name]["ci"]
+        assert lo <= s[name]["r2"] <= hi, name
     assert s["speed"]["r2"] < 0.02 and s["speed"]["rows"] == 500
     assert probe.fit_rows["travel_3s"] == 2000 - len(range(0, 2000, 7)) and probe.fit_rows["x"] == 2000
     assert set(probe.alpha) == set(PROBE_TARGETS) and all(a in probe.alphas for a in probe.alpha.values())
@@ -82,6 +98,7 @@ def test_agent_use_with_a_probe_on_a_smoke_run(tmp_path_factory, capsys):
     val = probe["splits"]["val"]
     assert val["frames"] == 12 and set(val) == {"frames", "objects", "agents", "decoded"}
     assert val["agents"]["x"]["rows"] == val["objects"]["x"]["rows"] == val["decoded"]["x"]["rows"]
+    assert len(val["agents"]["speed"]["ci"]) == 2
     assert "what the agent path holds" in capsys.readouterr().out
     assert main(["agent-use", "--checkpoint", str(run), "--data", str(world), "--probe-frames", "-1"]) == 1
     assert "--probe-frames is -1" in capsys.readouterr().err

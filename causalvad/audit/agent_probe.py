@@ -26,13 +26,18 @@ is left out of them. Three feature sets, each standardised on the fitting rows:
 A site called more than once per forward (SparseDrive: once per stage) gives its last call.
 
 Ridge per target, its alpha picked by scene-grouped K-fold cross-validation on the fitting
-frames only (train); R^2 on each scored split, so nothing is selected on what is scored.
+frames only (train; the middle alpha where there are fewer scenes than folds); R^2 on each scored
+split, so nothing is selected on what is scored. R^2 = 1 - SSE / SST is a ratio of sums, so its 95 %
+interval is the audit's bootstrap (``estimate.py``) with scenes drawn, not rows: the agents of
+one drive are not independent.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from causalvad.audit.agent_use import MAX_DIST_M, match_indices
+from causalvad.audit.estimate import Estimand, interval
 from causalvad.geometry import STEP_S
 
 PROBE_TARGETS = ("x", "y", "speed", "speed_change", "travel_3s")
@@ -76,6 +81,21 @@ def _ridge_weights(x: np.ndarray, y: np.ndarray, alpha: float) -> np.ndarray:
     return np.linalg.solve(x.T @ x + np.diag(penalty), x.T @ y)
 
 
+def r2_interval(y: np.ndarray, fitted: np.ndarray, reference_mean: float, scenes: np.ndarray,
+                replicates: int = 1000, seed: int = 0) -> list:
+    """[lo, hi] of ``r2`` with the rows' scenes resampled: 1 - (Σ_s SSE_s) / (Σ_s SST_s) as the
+    audit's ratio estimand over scenes. [NaN, NaN] with fewer than 2 scenes."""
+    names, inverse = np.unique(np.asarray(scenes), return_inverse=True)
+    if len(names) < 2:
+        return [float("nan"), float("nan")]
+    sse = np.bincount(inverse, weights=(np.asarray(y, np.float64) - fitted) ** 2, minlength=len(names))
+    sst = np.bincount(inverse, weights=(np.asarray(y, np.float64) - reference_mean) ** 2, minlength=len(names))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        share = np.where(sst > 0, sse / sst, np.nan)
+    est = interval(Estimand(((share[None], sst[None]),), (-1.0,), offset=1.0), n_boot=replicates, seed=seed)
+    return [np.nan if c is None else c for c in est["ci"]]
+
+
 def r2(y: np.ndarray, fitted: np.ndarray, reference_mean: float) -> float:
     """1 - SSE / SST, SST about ``reference_mean`` (the fitting rows' mean): the probe against
     predicting the training mean. NaN with fewer than 2 rows or no spread."""
@@ -88,7 +108,7 @@ def r2(y: np.ndarray, fitted: np.ndarray, reference_mean: float) -> float:
 
 class Probe:
     """Ridge probes of every target from one feature set. ``fit(x (n, d), y (n, 5), groups (n,))``
-    then ``score(x, y) -> {target: {'r2', 'rows'}}``."""
+    then ``score(x, y, scenes (n,)) -> {target: {'r2', 'ci', 'rows'}}``."""
 
     def __init__(self, alphas=ALPHAS, folds: int = 5):
         if not alphas or folds < 2:
@@ -131,23 +151,23 @@ class Probe:
             self.target_mean[name], self.fit_rows[name] = float(y[keep, j].mean()), int(keep.sum())
         return self
 
-    def score(self, x: np.ndarray, y: np.ndarray) -> dict:
-        design, y = self._design(x), np.asarray(y, np.float64)
+    def score(self, x: np.ndarray, y: np.ndarray, scenes: np.ndarray, replicates: int = 1000, seed: int = 0) -> dict:
+        design, y, scenes = self._design(x), np.asarray(y, np.float64), np.asarray(scenes)
         out = {}
         for j, name in enumerate(PROBE_TARGETS):
             keep = np.isfinite(y[:, j])
             if name not in self.weights:
-                out[name] = {"r2": float("nan"), "rows": int(keep.sum())}
+                out[name] = {"r2": float("nan"), "ci": [float("nan")] * 2, "rows": int(keep.sum())}
                 continue
-            out[name] = {"r2": r2(y[keep, j], design[keep] @ self.weights[name], self.target_mean[name]),
-                         "rows": int(keep.sum())}
+            fitted, mean = design[keep] @ self.weights[name], self.target_mean[name]
+            out[name] = {"r2": r2(y[keep, j], fitted, mean),
+                         "ci": r2_interval(y[keep, j], fitted, mean, scenes[keep], replicates, seed), "rows": int(keep.sum())}
         return out
 
 
-def probe_rows(model, store, limit: int = 0, max_dist_m: float = 2.0, progress: bool = False) -> dict:
+def probe_rows(model, store, limit: int = 0, max_dist_m: float = MAX_DIST_M, progress: bool = False) -> dict:
     """The matched (query, agent) rows of the first ``limit`` frames of ``store`` (0 = all):
     objects (n, D), agents (n, D), decoded (n, 5), targets (n, 5), scene (n,), and frames."""
-    from causalvad.audit.agent_use import match_indices
     from causalvad.audit.reliance import record_site_inputs
 
     predictions, banks = record_site_inputs(model, store, limit=limit, progress=progress, also={"objects": "objects_before_motion"})
@@ -174,10 +194,10 @@ def probe_rows(model, store, limit: int = 0, max_dist_m: float = 2.0, progress: 
 
 
 def agent_probe(model, fit_store, scored_stores: dict, fit_limit: int = 2000, limit: int = 0,
-                max_dist_m: float = 2.0, progress: bool = False) -> dict:
+                max_dist_m: float = MAX_DIST_M, progress: bool = False) -> dict:
     """Fit the probes on ``fit_store``'s first ``fit_limit`` frames; score them on each of
     ``scored_stores`` ({split: store}, first ``limit`` frames). -> {'fit': {split, frames, rows,
-    alpha}, 'splits': {split: {frames, kind: {target: {r2, rows}}}}} for each kind of ``FEATURE_KINDS``."""
+    alpha}, 'splits': {split: {frames, kind: {target: {r2, ci, rows}}}}} for each kind of ``FEATURE_KINDS``."""
     fit = probe_rows(model, fit_store, limit=fit_limit, max_dist_m=max_dist_m, progress=progress)
     if len(fit["scene"]) < 2:
         raise ValueError(f"agent probe: {fit_store.split} gives {len(fit['scene'])} matched agents in its first "
@@ -188,5 +208,5 @@ def agent_probe(model, fit_store, scored_stores: dict, fit_limit: int = 2000, li
     for split, store in scored_stores.items():
         rows = probe_rows(model, store, limit=limit, max_dist_m=max_dist_m, progress=progress)
         out["splits"][split] = {"frames": rows["frames"],
-                                **{kind: p.score(rows[kind], rows["targets"]) for kind, p in probes.items()}}
+                                **{kind: p.score(rows[kind], rows["targets"], rows["scene"]) for kind, p in probes.items()}}
     return out

@@ -66,12 +66,14 @@ def format_probe(name: str, probe: dict) -> str:
 
     fit = probe["fit"]
     lines = [f"what the agent path holds, {name}: R^2 of ridge probes fit on {fit['rows']} matched agents of the first "
-             f"{fit['frames']} {fit['split']} frames (objects: the query entering motion; agents: the query entering "
-             "planning; decoded: the model's own estimates of the same quantities)",
-             f"{'split':<22}{'features':>9}" + "".join(f"{t:>14}" for t in PROBE_TARGETS)]
+             f"{fit['frames']} {fit['split']} frames, [95 % scene-bootstrap interval] (objects: the query entering motion; "
+             "agents: the query entering planning; decoded: the model's own estimates of the same quantities)",
+             f"{'split':<22}{'features':>9}" + "".join(f"{t:>24}" for t in PROBE_TARGETS)]
     for split, s in probe["splits"].items():
         for kind in FEATURE_KINDS:
-            lines.append(f"{split:<22}{kind:>9}" + "".join(f"{fmt_number(s[kind][t]['r2'])}".rjust(14) for t in PROBE_TARGETS))
+            cells = (f"{fmt_number(c['r2'])} [{fmt_number(c['ci'][0])}, {fmt_number(c['ci'][1])}]".rjust(24)
+                     for c in (s[kind][t] for t in PROBE_TARGETS))
+            lines.append(f"{split:<22}{kind:>9}" + "".join(cells))
     return "\n".join(lines)
 
 
