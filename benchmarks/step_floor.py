@@ -4,7 +4,8 @@ without changing the model.
     .venv/bin/python benchmarks/step_floor.py --preset nano --batch 8 --threads 1 [--data DIR] [--forward-batch 1]
 
 For a training step (forward, loss, backward, AdamW) and an inference forward (eval mode,
-``torch.inference_mode``) it reports, from one ``torch.profiler`` run of ``--repeats`` steps:
+``torch.inference_mode``) it reports, from one ``torch.profiler`` run of ``--repeats`` steps (the
+forward: at least 10):
 
 - the step's wall time (median of the unprofiled repeats);
 - the self time of the dense-arithmetic kernels (matrix products, convolutions, fused
