@@ -17,7 +17,7 @@ import time
 
 import torch
 
-from causalvad.config import run_preset
+from causalvad.engine.run_config import run_preset
 from causalvad.engine.build import build_model
 from causalvad.model.losses import vad_loss
 from causalvad.model.toy_samples import toy_batch

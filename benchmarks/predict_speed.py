@@ -18,7 +18,7 @@ import torch
 
 
 def main(argv=None) -> dict:
-    from causalvad.config import run_preset
+    from causalvad.engine.run_config import run_preset
     from causalvad.data.store import open_store
     from causalvad.engine.build import build_model
     from causalvad.engine.inference import predict

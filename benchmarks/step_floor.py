@@ -40,7 +40,7 @@ from torch.utils.flop_counter import FlopCounterMode
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from model_speed import batches_for  # noqa: E402  (the same batches as the step benchmark)
 
-from causalvad.config import run_preset  # noqa: E402
+from causalvad.engine.run_config import run_preset  # noqa: E402
 from causalvad.engine.build import build_model  # noqa: E402
 from causalvad.model.losses import vad_loss  # noqa: E402
 

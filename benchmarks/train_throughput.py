@@ -75,7 +75,7 @@ def package_dir(tree: Path) -> str:
 
 def batch_size(tree: Path, preset: str, overrides: list[str]) -> int:
     """train.batch_size of the preset with the overrides, as that tree resolves it."""
-    code = ("import sys; from causalvad.config import run_preset; "
+    code = ("import sys; from causalvad.engine.run_config import run_preset; "
             "print(run_preset(sys.argv[1], sys.argv[2:]).train.batch_size)")
     done = subprocess.run([sys.executable, "-c", code, preset, *overrides], env={**os.environ, "PYTHONPATH": str(tree)},
                           capture_output=True, text=True, check=True, cwd=tempfile.gettempdir())

@@ -1,8 +1,9 @@
 """Configs are plain dataclasses; this module gives them presets, key=value overrides and YAML.
 
 Each stage owns its dataclass (``world.config.WorldConfig``, ``model.config.ModelConfig``,
-``engine.config.TrainConfig``, ``scis.config.SCISConfig``); ``RunConfig`` bundles those a
-training run needs, and is what is saved as ``config.yaml`` beside every run.
+``engine.config.TrainConfig``, ``scis.config.SCISConfig``); ``engine.run_config.RunConfig`` bundles
+those a training run needs, and is what is saved as ``config.yaml`` beside every run. This module
+is the base floor's machinery: it imports nothing of causalvad but ``atomic`` and ``errors``.
 
 Overrides are ``dotted.key=value`` strings; the value is parsed as YAML 1.2 (``3``, ``0.5``,
 ``1e-4``, ``true``, ``[5, 2, 3]``, ``kmeans``; numbers read as Python reads them, so ``1e-4`` is a
@@ -210,7 +211,8 @@ def save_yaml(cfg, path: str | os.PathLike) -> None:
     atomic_write_text(path, yaml.safe_dump(to_dict(cfg), sort_keys=False))
 
 
-def _read_yaml(path: Path) -> dict:
+def read_yaml(path: Path) -> dict:
+    """A YAML config file as a mapping (YAML 1.2); a missing file, bad YAML or a non-mapping is a ConfigError."""
     try:
         data = load_yaml(path.read_text())
     except FileNotFoundError:
@@ -220,74 +222,3 @@ def _read_yaml(path: Path) -> dict:
     if data is not None and not isinstance(data, dict):
         raise ConfigError(f"config file {path} holds a {type(data).__name__}, expected a mapping of config keys")
     return data or {}
-
-
-# ---- the run: what `causalvad train` resolves and saves as config.yaml ---------------------
-
-PRESETS = ("smoke", "nano", "tiny", "sparse-smoke", "sparse-nano", "sparse-tiny")
-
-
-def _model_default():
-    from causalvad.model.config import ModelConfig
-
-    return ModelConfig()
-
-
-def _train_default():
-    from causalvad.engine.config import TrainConfig
-
-    return TrainConfig()
-
-
-def _scis_default():
-    from causalvad.scis.config import SCISConfig
-
-    return SCISConfig()
-
-
-@dataclasses.dataclass
-class RunConfig:
-    """Everything a training run needs: ``model.*``, ``train.*``, ``scis.*`` keys."""
-
-    preset: str = "nano"
-    model: Any = dataclasses.field(default_factory=_model_default)
-    train: Any = dataclasses.field(default_factory=_train_default)
-    scis: Any = dataclasses.field(default_factory=_scis_default)
-
-
-def run_preset(name: str, overrides: typing.Iterable[str] = ()) -> RunConfig:
-    """The preset ``name`` (smoke | nano | tiny, or sparse-smoke | sparse-nano | sparse-tiny: SparseDrive
-    at those sizes, model.arch=sparsedrive) with ``key=value`` overrides applied."""
-    from causalvad.engine.config import train_preset
-    from causalvad.model.config import model_preset
-    from causalvad.scis.config import SCISConfig
-
-    if name not in PRESETS:
-        raise ConfigError(f"unknown preset {name!r}; presets: {', '.join(PRESETS)}")
-    cfg = RunConfig(preset=name, model=model_preset(name), train=train_preset(name), scis=SCISConfig())
-    return apply_overrides(cfg, overrides)
-
-
-# Fields whose default changed after runs were saved without them: such a run was trained with
-# the value here, so it loads with it, not with today's default.
-PREDATED_DEFAULTS = {("model", "planning_map_keys"): "polyline"}
-
-
-def saved_run_config(data: dict) -> RunConfig:
-    """A saved run config (config.yaml, a checkpoint's 'config'): the preset's defaults, then
-    ``PREDATED_DEFAULTS`` for the fields it predates, then every saved value over them."""
-    base = run_preset(data.get("preset", "nano"))
-    for (section, name), value in PREDATED_DEFAULTS.items():
-        if name not in (data.get(section) or {}):
-            base = dataclasses.replace(base, **{section: dataclasses.replace(getattr(base, section), **{name: value})})
-    return from_dict(RunConfig, data, base=base)
-
-
-def load_run_config(path) -> RunConfig:
-    """Read a run's config.yaml (``saved_run_config``)."""
-    path = Path(path)
-    data = _read_yaml(path)
-    try:
-        return saved_run_config(data)
-    except ConfigError as e:
-        raise ConfigError(f"{path}: {e}") from None

@@ -161,7 +161,7 @@ def normalize_xy(xy):
     y = (xy[..., 1] - Y_MIN) / (Y_MAX - Y_MIN)
     if isinstance(xy, np.ndarray):
         return np.stack([x, y], axis=-1)
-    import torch
+    import torch  # heavy: torch
 
     return torch.stack([x, y], dim=-1)
 
@@ -172,6 +172,6 @@ def denormalize_xy(uv):
     y = uv[..., 1] * (Y_MAX - Y_MIN) + Y_MIN
     if isinstance(uv, np.ndarray):
         return np.stack([x, y], axis=-1)
-    import torch
+    import torch  # heavy: torch
 
     return torch.stack([x, y], dim=-1)

@@ -16,21 +16,20 @@ The default (``default_threads``), in this order:
 
 ``apply_threads`` sets ``torch.set_num_threads`` and, once per process and only while torch
 still allows it (it refuses after parallel work has started), ``torch.set_num_interop_threads``.
-``cli.main`` applies it before the command runs. ``causalvad train`` then gives the run config's
+``cli.main`` applies it before a command that runs torch work (registered with ``torch=True``,
+which gives it the ``--threads`` option). ``causalvad train`` then gives the run config's
 ``train.threads`` precedence when it is non-zero (0, the default, keeps ``--threads``), so a
 run folder's recorded value still means what it said.
 """
 
 from __future__ import annotations
 
+import argparse
 import math
 import os
 from pathlib import Path
 
 CGROUP_CPU_MAX = Path("/sys/fs/cgroup/cpu.max")
-
-# The commands that run torch work and so take --threads (cli._parser adds the option to each).
-TORCH_COMMANDS = ("train", "predict", "build-dictionary", "profile", "evaluate", "reproduce", "audit", "agent-use", "drive")
 
 _interop_set = False
 
@@ -73,8 +72,6 @@ def default_threads(environ=None) -> int:
 
 def parse_threads(text) -> int:
     """``--threads`` as argparse reads it: a positive integer, else an error naming the option."""
-    import argparse
-
     try:
         value = int(str(text).strip())
     except ValueError:
@@ -94,7 +91,7 @@ def add_threads_argument(parser) -> None:
 def apply_threads(threads: int | None = None) -> int:
     """Set torch's intra-op threads to ``threads`` (None: ``default_threads()``) and, if torch
     still allows it, its inter-op threads too. Returns the number set."""
-    import torch
+    import torch  # heavy: torch
 
     global _interop_set
     n = default_threads() if threads is None else threads

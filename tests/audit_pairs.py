@@ -50,7 +50,8 @@ def write_pair_store(root, interventions: dict, index: bool = True) -> dict:
 def smoke_world_and_run(root):
     """(world, run): a smoke world whose scenes are 3-4 frames long (so frames can be swapped across
     scenes) and a VAD trained on it for 2 steps; a few seconds on 2 cores."""
-    from causalvad.config import apply_overrides, run_preset
+    from causalvad.config import apply_overrides
+    from causalvad.engine.run_config import run_preset
     from causalvad.engine.train import train
     from causalvad.world.config import world_preset
     from causalvad.world.generate import generate_world

@@ -180,7 +180,8 @@ def test_planning_keys_a_map_element_by_its_point_nearest_the_ego_as_vad():
 
 
 def test_a_run_saved_before_planning_map_keys_loads_with_the_polyline_keys_it_was_trained_with():
-    from causalvad.config import run_preset, saved_run_config, to_dict
+    from causalvad.config import to_dict
+    from causalvad.engine.run_config import run_preset, saved_run_config
 
     saved = to_dict(run_preset("nano"))
     assert saved["model"]["planning_map_keys"] == "nearest_point"

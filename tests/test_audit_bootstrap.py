@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from causalvad.audit.estimate import Estimand, difference_interval, interval, point, ratio, replicates
+from causalvad.eval.bootstrap import Estimand, difference_interval, interval, point, ratio, replicates
 
 
 def _planners(frames: int, seeds: int = 3, gap: float = 0.5, seed: int = 0):

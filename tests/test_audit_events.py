@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from causalvad.audit.estimands import metric_data
-from causalvad.audit.estimate import point
+from causalvad.eval.bootstrap import point
 from causalvad.audit.events import EventConfig, accel_sign_change, brakes, event_arrays, event_metrics, step_speeds
 
 V0 = 10.0  # m/s, the current speed of every frame

@@ -16,7 +16,7 @@ from causalvad.audit.reliance import (
     scene_derangement,
     site_reliance,
 )
-from causalvad.config import run_preset
+from causalvad.engine.run_config import run_preset
 from causalvad.data.batch import collate
 from causalvad.data.store import open_store
 from causalvad.engine.build import build_model

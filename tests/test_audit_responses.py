@@ -7,7 +7,7 @@ import pytest
 from audit_pairs import braking, tag, with_crosswalk, write_pair_store
 from sample_factory import make_sample
 
-from causalvad.audit.pair_store import list_interventions, pair_index, prefix_for_pairs
+from causalvad.world.pairs_store import list_interventions, pair_index, prefix_for_pairs
 from causalvad.audit.responses import causal_metrics, pair_arrays, response_ratio, spurious_metrics
 from causalvad.data.store import StoreWriter, open_store
 

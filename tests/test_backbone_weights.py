@@ -9,7 +9,8 @@ import pytest
 import torch
 from test_model_camera import rig
 
-from causalvad.config import run_preset, to_dict
+from causalvad.config import to_dict
+from causalvad.engine.run_config import run_preset
 from causalvad.engine.checkpoint import load_model_state, save_checkpoint
 from causalvad.engine.inference import load_trained
 from causalvad.model import VAD, model_preset

@@ -377,7 +377,7 @@ def test_the_dictionary_stays_frozen_through_training_and_in_the_checkpoint(env,
         assert torch.equal(state["model"][f"sites.{site}.dictionary"], Z), site
     # the learnable PDM/IDM weights did move (so the buffers stayed put by design, not by a zero lr),
     # and no dictionary is a parameter the optimiser could reach
-    from causalvad.config import load_run_config
+    from causalvad.engine.run_config import load_run_config
     from causalvad.engine.build import build_model
 
     torch.manual_seed(0)

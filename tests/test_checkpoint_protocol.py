@@ -10,7 +10,7 @@ import torch
 from sample_factory import write_store
 
 from causalvad.cli import main
-from causalvad.config import run_preset
+from causalvad.engine.run_config import run_preset
 from causalvad.data.store import open_store
 from causalvad.engine.checkpoint import CheckpointError, check_scorable, load_checkpoint, selected_on
 from causalvad.engine.config import TrainConfig, check_train_config
@@ -140,7 +140,7 @@ def test_keep_epochs_keeps_each_whole_epoch_and_a_run_folder_still_means_last(st
 
 
 def test_reproduce_scores_and_records_the_final_checkpoint(store_dir, final_run, tmp_path):
-    from causalvad.eval.reproduce import _Evaluator, _scored_checkpoints, final_checkpoint
+    from causalvad.reproduce.pipeline import _Evaluator, _scored_checkpoints, final_checkpoint
 
     assert final_checkpoint(final_run).name == "last.pt"
     result = _Evaluator(tmp_path, store_dir, progress=False).metrics("VAD", 0, final_run, "val")
@@ -264,13 +264,13 @@ def _predict_cmd(store_dir, checkpoint, split, tmp_path, capsys):
 
 
 def _audit_cmd(store_dir, checkpoint, split, tmp_path, capsys):
-    from causalvad.audit.planners import load_planner
+    from causalvad.eval.planners import load_planner
 
     load_planner(str(checkpoint), store_dir)  # every audit scores val
 
 
 def _reproduce_cmd(store_dir, checkpoint, split, tmp_path, capsys):
-    import causalvad.eval.reproduce as reproduce
+    import causalvad.reproduce.pipeline as reproduce
 
     real = reproduce.final_checkpoint
     reproduce.final_checkpoint = lambda run: checkpoint  # as if reproduce picked this file

@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from causalvad.eval import closed_loop_tables as clt
+from causalvad.reproduce import closed_loop_tables as clt
 from causalvad.world.config import world_preset
 
 

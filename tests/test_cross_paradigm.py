@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from causalvad.eval.cross_paradigm import (
+from causalvad.reproduce.cross_paradigm import (
     EVENT_METRICS,
     ROWS,
     cross_paradigm_lines,
@@ -15,7 +15,7 @@ from causalvad.eval.cross_paradigm import (
     sparse_methods,
     sparse_preset,
 )
-from causalvad.eval.seed_stats import split_std
+from causalvad.reproduce.seed_stats import split_std
 
 HORIZONS = ("1s", "2s", "3s", "avg")
 
@@ -97,9 +97,9 @@ OVERRIDES = ["train.threads=1"]
 
 @pytest.fixture(scope="module")
 def stage_run(tmp_path_factory):
-    from causalvad.config import run_preset
-    from causalvad.eval import reproduce
-    from causalvad.eval.parallel_training import train_side_by_side
+    from causalvad.engine.run_config import run_preset
+    from causalvad.reproduce import pipeline as reproduce
+    from causalvad.reproduce.parallel_training import train_side_by_side
     from causalvad.world.config import world_preset
     from causalvad.world.generate import generate_world
 
@@ -125,7 +125,7 @@ def stage_run(tmp_path_factory):
 
 
 def test_stage_trains_the_sparse_family_and_writes_the_table(stage_run):
-    from causalvad.config import load_run_config
+    from causalvad.engine.run_config import load_run_config
     from causalvad.hashing import sha256_of_file
     from causalvad.scis.dictionary import ConfounderDictionary
 
@@ -176,7 +176,7 @@ def test_a_second_stage_run_redoes_nothing(stage_run):
 
 @pytest.mark.slow
 def test_reproduce_full_writes_the_cross_paradigm_table(tmp_path):
-    from causalvad.eval.reproduce import reproduce
+    from causalvad.reproduce.pipeline import reproduce
 
     reproduce("smoke", tmp_path, full=True, overrides=OVERRIDES, sparse_i_stages=2, progress=False)
     tables = json.loads((tmp_path / "tables.json").read_text())

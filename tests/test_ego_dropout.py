@@ -4,7 +4,7 @@ import pytest
 import torch
 from sample_factory import make_sample
 
-from causalvad.config import run_preset
+from causalvad.engine.run_config import run_preset
 from causalvad.data.batch import collate
 from causalvad.data.store import StoreWriter
 from causalvad.engine.ego_dropout import CAN_BUS_MOTION, drop_ego_status, ego_dropout_mask

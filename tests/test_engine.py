@@ -9,12 +9,13 @@ import pytest
 import torch
 from sample_factory import make_sample, write_store
 
-from causalvad.config import load_run_config, run_preset
+from causalvad.engine.run_config import load_run_config, run_preset
 from causalvad.data.store import StoreWriter
 from causalvad.engine.checkpoint import CheckpointError, load_checkpoint
 from causalvad.engine.inference import load_trained, predict
 from causalvad.engine.schedule import lr_factor
-from causalvad.engine.train import NonFiniteLossError, train
+from causalvad.engine.train import train
+from causalvad.errors import NonFiniteLossError
 
 
 @pytest.fixture(scope="module")

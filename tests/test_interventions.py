@@ -15,7 +15,7 @@ from causalvad.world.expert import simulate_expert
 from causalvad.world.generate import generate_world
 from causalvad.world.interventions import INTERVENTIONS
 from causalvad.world.pairs import pairs_preset
-from causalvad.world.pairs_command import CAUSAL, SPURIOUS
+from causalvad.cli.world import CAUSAL, SPURIOUS
 from causalvad.world.pairs_store import generate_pairs
 from causalvad.world.paths import Path as RoutePath
 

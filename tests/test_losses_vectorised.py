@@ -427,7 +427,7 @@ def test_motion_loss_takes_per_sample_matches():
 
 
 def test_smoke_model_outputs_match_the_reference():
-    from causalvad.config import run_preset
+    from causalvad.engine.run_config import run_preset
     from causalvad.data.batch import collate
     from causalvad.engine.build import build_model
     from causalvad.model.toy_samples import toy_sample

@@ -8,7 +8,7 @@ pytest.importorskip("nuscenes", reason="needs the nuscenes extra: pip install 'c
 
 from causalvad.world import generate as world_generate  # noqa: E402
 
-from causalvad.config import run_preset  # noqa: E402
+from causalvad.engine.run_config import run_preset  # noqa: E402
 from causalvad.data.batch import collate  # noqa: E402
 from causalvad.data.nuscenes_convert import convert_nuscenes  # noqa: E402
 from causalvad.data.nuscenes_export import export_nuscenes  # noqa: E402

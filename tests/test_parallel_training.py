@@ -1,4 +1,4 @@
-"""reproduce's side-by-side trainings (causalvad/eval/parallel_training.py)."""
+"""reproduce's side-by-side trainings (reproduce/parallel_training.py)."""
 
 import json
 
@@ -6,9 +6,9 @@ import pytest
 import torch
 from sample_factory import write_store
 
-from causalvad.config import run_preset
+from causalvad.engine.run_config import run_preset
 from causalvad.engine.checkpoint import load_checkpoint
-from causalvad.eval.parallel_training import TrainingJob, _logged_step, train_side_by_side, train_stage, worker_layout
+from causalvad.reproduce.parallel_training import TrainingJob, _logged_step, train_side_by_side, train_stage, worker_layout
 
 
 @pytest.fixture(scope="module")
@@ -84,7 +84,7 @@ def test_logged_step_reads_the_last_whole_record(tmp_path):
 def test_background_trainings_run_while_this_process_works_and_stop_ends_them(store_dir, tmp_path):
     import multiprocessing
 
-    from causalvad.eval.parallel_training import BackgroundTrainings
+    from causalvad.reproduce.parallel_training import BackgroundTrainings
 
     done = TrainingJob("done", _cfg(0), store_dir, tmp_path / "done")
     BackgroundTrainings([done], 1, 1, progress=False).wait()
@@ -100,7 +100,7 @@ def test_background_trainings_run_while_this_process_works_and_stop_ends_them(st
 
 
 def test_causalvad_beside_runs_the_scoring_on_the_spare_thread(store_dir, tmp_path):
-    from causalvad.eval.reproduce import _causalvad_beside
+    from causalvad.reproduce.pipeline import _causalvad_beside
 
     before = torch.get_num_threads()
     torch.set_num_threads(2)

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from causalvad.cli import main
-from causalvad.config import run_preset
+from causalvad.engine.run_config import run_preset
 from causalvad.engine.config import TrainConfig, check_train_config
 from causalvad.engine.precision import autocast
 from causalvad.engine.profile import profile

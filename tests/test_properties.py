@@ -14,7 +14,8 @@ import pytest
 from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 
-from causalvad.config import ConfigError, apply_overrides, load_yaml, run_preset
+from causalvad.config import ConfigError, apply_overrides, load_yaml
+from causalvad.engine.run_config import run_preset
 from causalvad.engine.inference import load_predictions
 from causalvad.eval.evaluate import align, parse_context_noise, parse_perturb
 

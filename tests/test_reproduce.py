@@ -6,8 +6,8 @@ import shutil
 
 import pytest
 
-from causalvad.eval.controls import ORACLE, REFERENCE_PLANNERS
-from causalvad.eval.reproduce import (
+from causalvad.reproduce.controls import ORACLE, REFERENCE_PLANNERS
+from causalvad.reproduce.pipeline import (
     BASELINES,
     CONTEXT_NOISE,
     COUNTERFACTUAL_SPLITS,
@@ -166,8 +166,9 @@ def test_closed_loop_adds_its_tables(smoke_run, tmp_path):
 
 def test_dictionary_files_are_named_for_the_sizes_they_were_built_with(tmp_path):
     """A `scis.k` override must not land in a file named for the default sizes."""
-    from causalvad.config import apply_overrides, run_preset
-    from causalvad.eval.reproduce import dictionary_path
+    from causalvad.config import apply_overrides
+    from causalvad.engine.run_config import run_preset
+    from causalvad.reproduce.pipeline import dictionary_path
 
     default = run_preset("smoke", ["scis.seed=2"])
     assert dictionary_path(tmp_path, default) == tmp_path / "dictionaries" / "k10-3-6-kmeans++-s2.safetensors"
@@ -178,8 +179,9 @@ def test_dictionary_files_are_named_for_the_sizes_they_were_built_with(tmp_path)
 
 
 def test_the_ablation_row_that_reuses_causalvad_follows_the_base_config():
-    from causalvad.config import apply_overrides, run_preset
-    from causalvad.eval.reproduce import is_causalvad_variant
+    from causalvad.config import apply_overrides
+    from causalvad.engine.run_config import run_preset
+    from causalvad.reproduce.pipeline import is_causalvad_variant
 
     default = run_preset("smoke", [])
     assert is_causalvad_variant(default, "both", (10, 3, 6), "kmeans++")

@@ -231,7 +231,7 @@ def test_matched_collection_keeps_the_queries_matched_to_ground_truth(tmp_path):
     layer, the model's loss cost weights) assigns to a box or map element; agents by their object."""
     from sample_factory import make_sample
 
-    from causalvad.config import run_preset
+    from causalvad.engine.run_config import run_preset
     from causalvad.data.batch import collate
     from causalvad.engine.build import build_model
     from causalvad.model.box_code import encode_boxes

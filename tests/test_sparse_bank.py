@@ -5,7 +5,7 @@ import math
 
 import torch
 
-from causalvad.config import run_preset
+from causalvad.engine.run_config import run_preset
 from causalvad.engine.build import build_model
 from causalvad.model.sparse.instance_bank import BankState, EgoMotion, StateLayout
 from causalvad.model.toy_samples import toy_batch

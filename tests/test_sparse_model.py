@@ -5,7 +5,7 @@ dictionary, as build_model does), the sites, the temporal state and the ego-stat
 import pytest
 import torch
 
-from causalvad.config import run_preset
+from causalvad.engine.run_config import run_preset
 from causalvad.data.batch import collate
 from causalvad.engine.build import build_model, loss_function
 from causalvad.model import decode

@@ -8,7 +8,7 @@ imitates it once the boxes are detected (test_sparse_selection.py checks that ch
 import pytest
 import torch
 
-from causalvad.config import run_preset
+from causalvad.engine.run_config import run_preset
 from causalvad.engine.build import build_model, loss_function
 from causalvad.model.toy_samples import toy_batch
 

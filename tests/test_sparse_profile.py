@@ -4,7 +4,7 @@ side by side. The images are shrunk to keep it cheap: no parameter depends on th
 import json
 
 from causalvad.cli import main
-from causalvad.config import run_preset
+from causalvad.engine.run_config import run_preset
 from causalvad.engine.profile import format_profile, profile
 from causalvad.model.sparse.model import STAGES
 

@@ -11,7 +11,7 @@ import pytest
 import torch
 from sample_factory import make_sample
 
-from causalvad.config import run_preset
+from causalvad.engine.run_config import run_preset
 from causalvad.data.batch import collate
 from causalvad.data.store import StoreWriter, open_store
 from causalvad.engine.build import build_model

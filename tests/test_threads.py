@@ -10,6 +10,7 @@ from sample_factory import write_store
 
 import causalvad.threads as threads
 from causalvad.cli import main
+from causalvad.cli.main import build_parser
 
 
 @pytest.fixture
@@ -78,14 +79,18 @@ def test_a_bad_value_is_an_error_naming_threads(value, capsys):
         threads.apply_threads(0)
 
 
+# The commands that run torch work, as the house has always had them (the registry declares them now).
+TORCH_COMMANDS = ("train", "predict", "build-dictionary", "profile", "evaluate", "reproduce", "audit", "agent-use", "drive")
+
+
 def test_torch_commands_take_threads_and_others_do_not(capsys):
-    for command in threads.TORCH_COMMANDS:
+    commands = build_parser()._subparsers._group_actions[0].choices
+    declared = {name for name, p in commands.items() if p.get_default("torch_threads")}
+    assert declared == set(TORCH_COMMANDS)
+    for command in commands:
         with pytest.raises(SystemExit):
             main([command, "--help"])
-        assert "--threads N" in capsys.readouterr().out, command
-    with pytest.raises(SystemExit):
-        main(["generate", "--help"])
-    assert "--threads" not in capsys.readouterr().out
+        assert ("--threads N" in capsys.readouterr().out) == (command in TORCH_COMMANDS), command
 
 
 def test_a_command_with_threads_1_runs_on_one_thread(store_dir, tmp_path, restore_threads, capsys):

@@ -28,7 +28,7 @@ A site called more than once per forward (SparseDrive: once per stage) gives its
 Ridge per target, its alpha picked by scene-grouped K-fold cross-validation on the fitting
 frames only (train; the middle alpha where there are fewer scenes than folds); R^2 on each scored
 split, so nothing is selected on what is scored. R^2 = 1 - SSE / SST is a ratio of sums, so its 95 %
-interval is the audit's bootstrap (``estimate.py``) with scenes drawn, not rows: the agents of
+interval is the audit's bootstrap (``eval/bootstrap.py``) with scenes drawn, not rows: the agents of
 one drive are not independent.
 """
 
@@ -37,7 +37,8 @@ from __future__ import annotations
 import numpy as np
 
 from causalvad.audit.agent_use import MAX_DIST_M, match_indices
-from causalvad.audit.estimate import Estimand, interval
+from causalvad.audit.reliance import record_site_inputs
+from causalvad.eval.bootstrap import Estimand, interval
 from causalvad.geometry import STEP_S
 
 PROBE_TARGETS = ("x", "y", "speed", "speed_change", "travel_3s")
@@ -168,8 +169,6 @@ class Probe:
 def probe_rows(model, store, limit: int = 0, max_dist_m: float = MAX_DIST_M, progress: bool = False) -> dict:
     """The matched (query, agent) rows of the first ``limit`` frames of ``store`` (0 = all):
     objects (n, D), agents (n, D), decoded (n, 5), targets (n, 5), scene (n,), and frames."""
-    from causalvad.audit.reliance import record_site_inputs
-
     predictions, banks = record_site_inputs(model, store, limit=limit, progress=progress, also={"objects": "objects_before_motion"})
     sites = {kind: banks[kind][:, -1].numpy() for kind in ("objects", "agents")}  # (F, Q, D) each
     rows = {"objects": [], "agents": [], "decoded": [], "targets": [], "scene": []}

@@ -23,7 +23,7 @@ Per scored frame, from one clean pass and one ablated pass through the planning 
                        of its mean.
 
 ``agent_use(model, store)`` returns the per-frame arrays; ``summarize_agent_use`` the means with a
-95 % interval from the audit's bootstrap (``estimate.py``) over scenes. The model is reached only
+95 % interval from the audit's bootstrap (``eval/bootstrap.py``) over scenes. The model is reached only
 through its sites (``reliance.py``).
 """
 
@@ -32,6 +32,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from causalvad.audit.reliance import displacement, plans_with_site_inputs, record_site_inputs
+from causalvad.eval.bootstrap import interval, ratio
 from causalvad.world.roads import LANE_WIDTH
 
 MAX_DIST_M = 2.0
@@ -86,8 +88,6 @@ def agent_use(model, store, limit: int = 0, max_dist_m: float = MAX_DIST_M, prog
     """Per-frame arrays over the first ``limit`` frames of ``store`` (0 = all): token, matched
     (F,) count, share_matched, uniform_share, entropy, max_weight, removed_m (NaN where no agent
     is matched), lead_weight (NaN where no lead is matched), scene."""
-    from causalvad.audit.reliance import displacement, plans_with_site_inputs, record_site_inputs
-
     predictions, banks = record_site_inputs(model, store, limit=limit, progress=progress)
     n = len(predictions["token"])
     samples = [store[i] for i in range(n)]
@@ -118,8 +118,6 @@ def scene_mean_interval(values: np.ndarray, scenes: np.ndarray, replicates: int,
     """{'value', 'ci'} of the frame mean, with scenes (not frames) resampled by the audit's
     bootstrap (``estimate.ratio`` of the per-scene means weighted by their frame counts): the
     frames of one drive are not independent."""
-    from causalvad.audit.estimate import interval, ratio
-
     names, inverse, counts = np.unique(scenes, return_inverse=True, return_counts=True)
     means = np.bincount(inverse, weights=values, minlength=len(names)) / counts
     est = interval(ratio(means, counts.astype(np.float64)), n_boot=replicates if len(names) > 1 else 0, seed=seed)

@@ -17,12 +17,11 @@ from __future__ import annotations
 from pathlib import Path
 
 from causalvad.audit.estimands import align_keys, metric_data, metric_ids, stack_seeds
-from causalvad.audit.estimate import DEFAULT_CONFIDENCE, DEFAULT_REPLICATES, difference_interval, interval
+from causalvad.audit.run import Audit, load_audit
+from causalvad.eval.bootstrap import DEFAULT_CONFIDENCE, DEFAULT_REPLICATES, difference_interval, interval
 
 
 def _as_audit(item):
-    from causalvad.audit.run import Audit, load_audit
-
     return item if isinstance(item, Audit) else load_audit(Path(item))
 
 

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from causalvad.audit.estimate import Estimand
+from causalvad.eval.bootstrap import Estimand
 
 EVENT_METRICS = ("brake_recall", "false_brake_rate", "balanced_event_score", "keyframe_l2", "l2")
 CAUSAL_METRICS = ("response_error", "response_ratio")

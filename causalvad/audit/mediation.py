@@ -18,7 +18,7 @@ need not add up to 1, because the planning attention mixes the sites nonlinearly
 
 A planner that reads the agent causes answers a jaywalker or a braking lead with a response of
 the expert's size (``pairs/*/expert_response``) and ``carried_by_agents`` near 1. Pairs are
-independent scenes, so the 95 % intervals resample pairs (``estimate.py``). The model is reached
+independent scenes, so the 95 % intervals resample pairs (``eval/bootstrap.py``). The model is reached
 only through its sites (``reliance.py``).
 """
 
@@ -26,14 +26,21 @@ from __future__ import annotations
 
 import numpy as np
 
+from causalvad.eval.bootstrap import Estimand, interval, ratio
+
 MEDIATION_KEYS = ("expert_response", "response", "held_agents", "held_map", "carried_by_agents", "carried_by_map")
 
 
 def site_mediation(model, store, where: str = "the pair split", progress: bool = False) -> dict:
     """Per-pair arrays over one pair split: pair_id (P,) and expert_response, response, held_agents,
     held_map (P,) m."""
-    from causalvad.audit.pair_store import pair_index
-    from causalvad.audit.reliance import SITE_OF, displacement, plans_with_site_inputs, record_site_inputs
+    from causalvad.audit.reliance import (  # heavy: torch
+        SITE_OF,
+        displacement,
+        plans_with_site_inputs,
+        record_site_inputs,
+    )
+    from causalvad.world.pairs_store import pair_index  # heavy: scipy, shapely
 
     samples = [store[i] for i in range(len(store))]
     ids, factual, intervened = pair_index(samples, where)
@@ -52,8 +59,6 @@ def site_mediation(model, store, where: str = "the pair split", progress: bool =
 
 def summarize_mediation(arrays: dict, replicates: int = 1000, seed: int = 0) -> dict:
     """{'pairs': P, key: {'value', 'ci'}} for every key of ``MEDIATION_KEYS`` (bootstrap over pairs)."""
-    from causalvad.audit.estimate import Estimand, interval, ratio
-
     response = np.asarray(arrays["response"], np.float64)
     n_boot = replicates if len(response) > 1 else 0
     out: dict = {"pairs": int(len(response))}

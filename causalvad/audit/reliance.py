@@ -38,8 +38,10 @@ import contextlib
 import numpy as np
 import torch
 from torch import nn
+from tqdm import tqdm
 
 from causalvad.data.store import frame_count
+from causalvad.engine.inference import predict, scene_lanes
 
 SITE_OF = {"agents": "agents_before_planning", "map": "map_before_planning"}
 RELIANCE_KINDS = ("agents_swap", "agents_zero", "map_swap", "map_zero", "ego_velocity_zero")
@@ -78,8 +80,6 @@ BATCH_SIZE = 8  # predict's batch (a temporal model: lanes), fixed so the record
 
 def forward_frames(model, store, n: int, batch_size: int = BATCH_SIZE) -> list[np.ndarray]:
     """The store frames of each of ``predict``'s forward passes over the first n frames, in call order."""
-    from causalvad.engine.inference import scene_lanes
-
     if getattr(model, "temporal", False):
         starts = np.asarray(store.scene_starts()[:n], dtype=bool).copy()
         if n:
@@ -212,8 +212,6 @@ def record_site_inputs(model, store, limit: int = 0, progress: bool = False, als
     """(clean predictions of ``engine.inference.predict``, {input: (F, C, N, D) queries entering
     its site: store frames, the C calls of a forward in order}) for the inputs of ``SITE_OF`` and
     of ``also`` ({input: site name}, e.g. {"objects": "objects_before_motion"})."""
-    from causalvad.engine.inference import predict
-
     n = frame_count(store, limit)
     frames = forward_frames(model, store, n)
     clock, plans = ForwardClock(), []
@@ -231,8 +229,6 @@ def plans_with_site_inputs(model, store, target: str, bank: torch.Tensor | None,
                            limit: int = 0, progress: bool = False) -> np.ndarray:
     """(F, 6, 2) plans with every call k of frame i's ``target`` ("agents" | "map") site fed
     ``bank[order[i], k]`` (``bank`` None: zeros). F = the frames ``bank`` (F, C, N, D) was recorded on."""
-    from causalvad.engine.inference import predict
-
     if target not in SITE_OF:
         raise ValueError(f"reliance: target {target!r} is unknown; expected one of {tuple(SITE_OF)}")
     n = frame_count(store, limit)
@@ -250,8 +246,6 @@ def site_reliance(model, store, permutation: np.ndarray | None, limit: int = 0, 
     """Clean predictions and the per-frame displacement (F,) m of agents_swap, agents_zero,
     map_swap and map_zero: {'predictions': ..., 'displacement': {kind: (F,)}}. ``permutation``
     (F,) is the swap (``scene_derangement`` of the frames' scenes); None: zeroing only."""
-    from tqdm import tqdm
-
     predictions, banks = record_site_inputs(model, store, limit=limit, progress=progress)
     out = {}
     jobs = [(target, how) for target in SITE_OF for how in ("swap", "zero") if how == "zero" or permutation is not None]

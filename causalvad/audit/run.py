@@ -9,7 +9,7 @@ What is scored:
   reliance  on ``reliance_split`` (val): site swaps and zeroing for a model, the ego velocity
             set to 0 for every planner but the expert (``reliance.py``).
 Every number carries its frame / pair count and a bootstrap interval over frames / pairs
-(``estimate.py``).
+(``eval/bootstrap.py``).
 
 AUDIT.json (written atomically, NaN written as null):
   format, planner {spec, kind, checkpoint_file, sha256, step, ...}, data, pairs_dir, limit, by, config,
@@ -26,11 +26,16 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
+from causalvad.atomic import atomic_path, atomic_write_text
 from causalvad.audit.estimands import metric_data, metric_ids
-from causalvad.audit.estimate import DEFAULT_CONFIDENCE, DEFAULT_REPLICATES, interval
 from causalvad.audit.events import EventConfig, event_arrays
-from causalvad.audit.responses import MIN_EXPERT_RESPONSE_M
+from causalvad.audit.responses import MIN_EXPERT_RESPONSE_M, pair_arrays, response_ratio
+from causalvad.data.store import frame_count, list_splits, open_store
+from causalvad.eval.bootstrap import DEFAULT_CONFIDENCE, DEFAULT_REPLICATES, interval
+from causalvad.eval.grouping import group_indices
+from causalvad.hashing import sha256_of_file
 
 FORMAT = "causalvad-audit/1"
 DEFAULT_SPLITS = ("val", "cf_empty_intersection", "cf_midblock_brake", "cf_jaywalk", "cf_cones_alone", "cf_cut_in")
@@ -81,8 +86,6 @@ def _in_store_order(predictions: dict, samples: list, where: str) -> np.ndarray:
 
 
 def _event_block(split: str, samples: list, plans: np.ndarray, by: tuple, cfg: AuditConfig) -> dict:
-    from causalvad.eval.grouping import group_indices
-
     ev = event_arrays(plans, np.stack([s.ego_future for s in samples]), _speed(samples),
                       np.stack([s.ego_future_mask for s in samples]), cfg.events())
     arrays = {f"events/{split}/token": np.array([s.token for s in samples], dtype=np.str_)}
@@ -96,9 +99,7 @@ def _event_block(split: str, samples: list, plans: np.ndarray, by: tuple, cfg: A
 
 
 def _pair_block(planner, pairs_dir, intervention, limit: int, cfg: AuditConfig, progress: bool) -> dict:
-    from causalvad.audit.pair_store import pair_index, prefix_for_pairs
-    from causalvad.audit.responses import pair_arrays, response_ratio
-    from causalvad.data.store import open_store
+    from causalvad.world.pairs_store import pair_index, prefix_for_pairs  # heavy: scipy, shapely
 
     store = open_store(pairs_dir, intervention.name)
     where = Path(pairs_dir) / intervention.name
@@ -120,7 +121,7 @@ def _pair_block(planner, pairs_dir, intervention, limit: int, cfg: AuditConfig, 
 
 def _reliance_block(planner, store, samples, cfg: AuditConfig, limit: int, progress: bool) -> tuple[dict, dict, np.ndarray | None]:
     """(arrays, notes, clean plans or None). A model's clean plans come from its recording pass."""
-    from causalvad.audit.reliance import displacement, scene_derangement, site_reliance
+    from causalvad.audit.reliance import displacement, scene_derangement, site_reliance  # heavy: torch
 
     notes: dict = {"split": cfg.reliance_split}
     arrays = {"reliance/token": np.array([s.token for s in samples], dtype=np.str_)}
@@ -148,8 +149,6 @@ def _reliance_block(planner, store, samples, cfg: AuditConfig, limit: int, progr
 
 def audit_splits(data_dir, splits=None) -> list[str]:
     """``splits``, each checked to exist, or val and every counterfactual suite the world has."""
-    from causalvad.data.store import list_splits
-
     root = Path(data_dir)
     if not root.is_dir():
         raise FileNotFoundError(f"--data {root}: no such store folder")
@@ -168,10 +167,7 @@ def audit_splits(data_dir, splits=None) -> list[str]:
 def collect_arrays(planner, data_dir, pairs_dir=None, splits=None, by=(), limit: int = 0, cfg: AuditConfig = AuditConfig(),
                    progress: bool = True) -> tuple[dict, dict]:
     """(arrays, reliance notes) of one planner: every per-frame / per-pair array of the audit."""
-    from tqdm import tqdm
-
-    from causalvad.audit.pair_store import list_interventions
-    from causalvad.data.store import frame_count, open_store
+    from causalvad.world.pairs_store import list_interventions  # heavy: scipy, shapely
 
     splits = audit_splits(data_dir, splits)
     interventions = list_interventions(pairs_dir) if pairs_dir is not None else []
@@ -230,7 +226,7 @@ def summarize(arrays: dict, cfg: AuditConfig, by=()) -> dict:
 def run_audit(checkpoint: str, data_dir, pairs_dir=None, splits=None, by=(), limit: int = 0,
               cfg: AuditConfig = AuditConfig(), device: str = "cpu", progress: bool = True) -> Audit:
     """Score ``checkpoint`` (run folder, .pt, constant-velocity, ego-mlp, expert) on ``data_dir``."""
-    from causalvad.audit.planners import load_planner
+    from causalvad.eval.planners import load_planner  # heavy: torch
 
     if pairs_dir is not None and not Path(pairs_dir).is_dir():
         raise FileNotFoundError(f"--pairs {pairs_dir}: no such folder; expected the output of `causalvad interventions`")
@@ -258,9 +254,6 @@ def _json_safe(x):
 
 def save_audit(path, audit: Audit) -> Path:
     """Write PATH (AUDIT.json) and its sibling PATH.npz, both atomically; returns the .npz path."""
-    from causalvad.atomic import atomic_path, atomic_write_text
-    from causalvad.hashing import sha256_of_file
-
     path = Path(path)
     npz = path.with_suffix(".npz")
     with atomic_path(npz, suffix=".npz") as tmp:
@@ -273,8 +266,6 @@ def save_audit(path, audit: Audit) -> Path:
 
 def load_audit(path) -> Audit:
     """Read AUDIT.json and the arrays it names; errors name the file and field."""
-    from causalvad.hashing import sha256_of_file
-
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"audit {path} does not exist")

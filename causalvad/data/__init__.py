@@ -1,12 +1,11 @@
 """The sample contract, batches, the on-disk store and the torch Dataset."""
 
 from causalvad.data.sample import DrivingSample
+from causalvad.data.store import open_store as _open
 
 __all__ = ["DrivingSample", "open_store"]
 
 
 def open_store(path, split):
     """Open split ``split`` of the store at ``path`` as a sequence of DrivingSample."""
-    from causalvad.data.store import open_store as _open
-
     return _open(path, split)

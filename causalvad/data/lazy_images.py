@@ -20,7 +20,7 @@ LAZY_IMAGE_INDEX = "images.json"  # beside a split's manifest: token -> the six 
 
 def load_image(path: str, size: tuple = ()) -> np.ndarray:
     """(3,H,W) uint8 of an image file, resized (bilinear) to ``size`` = (H, W) when given."""
-    from PIL import Image
+    from PIL import Image  # heavy: Pillow
 
     if not Path(path).exists():
         raise NuScenesDataError(f"camera image not found: {path} (the nuScenes 'samples' blobs belong under the dataroot)")

@@ -43,9 +43,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from causalvad.atomic import atomic_write_text
 from causalvad.config import to_dict
+from causalvad.data.lazy_images import LAZY_IMAGE_INDEX, LazyImageStore, load_image
 from causalvad.data.nuscenes_layout import (
     LIDAR_CHANNEL,
     NuScenesDataError,
@@ -54,10 +56,10 @@ from causalvad.data.nuscenes_layout import (
     rotation_matrix,
     transform,
 )
-from causalvad.data.lazy_images import LAZY_IMAGE_INDEX, LazyImageStore, load_image
 from causalvad.data.nuscenes_map import MapIndex, map_elements
 from causalvad.data.nuscenes_tables import check_tables
 from causalvad.data.sample import DrivingSample
+from causalvad.data.store import Store, StoreWriter
 from causalvad.geometry import (
     CAMERAS,
     DETECTION_CLASSES,
@@ -93,17 +95,13 @@ def convert_nuscenes(dataroot, version: str, out_dir, split: str = "train", prog
     ``split`` is a devkit split name (train, val, mini_train, mini_val, ...) or a custom split
     of ``<dataroot>/<version>/splits.json`` (an export's is "export"). ``images`` ("lazy" or
     "copy") overrides ``cfg.images``. Returns counts."""
-    from tqdm import tqdm
-
-    from causalvad.data.store import StoreWriter
-
     cfg = cfg or ConvertConfig()
     if images is not None:
         cfg = dataclasses.replace(cfg, images=images)
     if cfg.images not in ("copy", "lazy"):
         raise ValueError(f"convert_nuscenes: images must be 'copy' or 'lazy', got {cfg.images!r}")
     nusc, maps, can_bus = open_nuscenes(dataroot, version)
-    from nuscenes.utils.splits import get_scenes_of_split
+    from nuscenes.utils.splits import get_scenes_of_split  # optional: nuscenes-devkit, the [nuscenes] extra
 
     try:
         names = set(get_scenes_of_split(split, nusc))
@@ -167,9 +165,9 @@ def convert_nuscenes(dataroot, version: str, out_dir, split: str = "train", prog
 
 def open_nuscenes(dataroot, version: str):
     """(NuScenes, {location: MapIndex of its NuScenesMap}, NuScenesCanBus); clear errors for missing parts."""
-    from nuscenes.can_bus.can_bus_api import NuScenesCanBus
-    from nuscenes.map_expansion.map_api import NuScenesMap
-    from nuscenes.nuscenes import NuScenes
+    from nuscenes.can_bus.can_bus_api import NuScenesCanBus  # optional: nuscenes-devkit, the [nuscenes] extra
+    from nuscenes.map_expansion.map_api import NuScenesMap  # optional: nuscenes-devkit, the [nuscenes] extra
+    from nuscenes.nuscenes import NuScenes  # optional: nuscenes-devkit, the [nuscenes] extra
 
     root = Path(dataroot)
     require_path(root, "nuScenes dataroot", root, version)
@@ -325,7 +323,9 @@ def _can_bus(ego_poses, i, messages, utimes, timestamp):
 
 
 def _objects(nusc, sample, samples, sample_index, i, g2l, cfg: ConvertConfig):
-    from nuscenes.eval.detection.utils import category_to_detection_name
+    from nuscenes.eval.detection.utils import (
+        category_to_detection_name,
+    )  # optional: nuscenes-devkit, the [nuscenes] extra
 
     rot = g2l[:3, :3]
     rows = []
@@ -410,6 +410,4 @@ def _image_path(nusc, sample_data_token: str) -> str:
 
 def open_lazy_store(out_dir, split: str, verify: bool = True) -> LazyImageStore:
     """A split converted with images='lazy', its images read on access."""
-    from causalvad.data.store import Store
-
     return LazyImageStore(Store(out_dir, split, verify=verify), Path(out_dir) / split / IMAGE_INDEX)

@@ -40,8 +40,10 @@ from pathlib import Path
 from typing import Mapping, Sequence
 
 import numpy as np
+from tqdm import tqdm
 
 from causalvad.atomic import atomic_path, atomic_write_text
+from causalvad.data.nuscenes_export_map import MapWriter, SceneMap, scene_map_from_samples
 from causalvad.data.nuscenes_layout import (
     ATTRIBUTES,
     EXPORT_CATEGORY,
@@ -56,8 +58,8 @@ from causalvad.data.nuscenes_layout import (
     matrix_quaternion,
     yaw_quaternion,
 )
-from causalvad.data.nuscenes_export_map import MapWriter, SceneMap, scene_map_from_samples
 from causalvad.data.sample import DrivingSample
+from causalvad.data.store import open_store
 from causalvad.geometry import CAMERAS, FUTURE_STEPS
 
 
@@ -81,8 +83,6 @@ class ExportConfig:
 def export_nuscenes(data_dir, split: str, out_root, version: str = "v1.0-mini", progress: bool = True,
                     scene_maps: Mapping[str, SceneMap] | None = None, cfg: ExportConfig | None = None) -> dict:
     """Export store split ``split`` of ``data_dir`` to a nuScenes root ``out_root``; returns counts."""
-    from causalvad.data.store import open_store
-
     store = open_store(data_dir, split)
     return export_samples(list(store), out_root, version=version, split=split, progress=progress,
                           scene_maps=scene_maps, cfg=cfg)
@@ -92,8 +92,6 @@ def export_samples(samples: Sequence[DrivingSample], out_root, version: str = "v
                    progress: bool = True, scene_maps: Mapping[str, SceneMap] | None = None,
                    cfg: ExportConfig | None = None) -> dict:
     """Export samples (scenes consecutive, frames in time order, 0.5 s apart) as a nuScenes root."""
-    from tqdm import tqdm
-
     cfg = cfg or ExportConfig()
     out_root = Path(out_root)
     scenes = _group_scenes(samples)
@@ -166,7 +164,7 @@ def _group_scenes(samples: Sequence[DrivingSample]) -> list[list[DrivingSample]]
 
 
 def _scene_names(version: str, split: str, count: int) -> list[str]:
-    from nuscenes.utils import splits as nusc_splits
+    from nuscenes.utils import splits as nusc_splits  # optional: nuscenes-devkit, the [nuscenes] extra
 
     blacklist = {161, 162, 163, 164, 165, 166, 167, 168, 170, 171, 172, 173, 174, 175, 176,
                  309, 310, 311, 312, 313, 314}  # the CAN bus API's scenes without CAN data
@@ -267,7 +265,7 @@ def _global_box(frame: DrivingSample, xy, yaw, offset):
 
 def _write_annotations(tables, name, frames, offset, sample_tokens, cfg: ExportConfig, counts):
     """Link agents across frames through their futures and write instances and annotations."""
-    from scipy.optimize import linear_sum_assignment
+    from scipy.optimize import linear_sum_assignment  # heavy: scipy
 
     instances = []  # dict(label, size, z, last=(frame, agent), anns=[records])
     active = []
@@ -365,14 +363,14 @@ def _write_can_bus(path: Path, frames, poses, utimes):
 
 
 def _write_jpeg(path: Path, image: np.ndarray, quality: int):
-    from PIL import Image
+    from PIL import Image  # heavy: Pillow
 
     with atomic_path(path) as tmp:
         Image.fromarray(np.ascontiguousarray(image, dtype=np.uint8)).save(tmp, format="JPEG", quality=quality, subsampling=0)  # 4:4:4: small images keep their colours
 
 
 def _write_png_placeholder(path: Path):
-    from PIL import Image
+    from PIL import Image  # heavy: Pillow
 
     with atomic_path(path) as tmp:
         Image.fromarray(np.zeros((2, 2), dtype=np.uint8)).save(tmp, format="PNG")

@@ -41,8 +41,8 @@ class SceneMap:
 def scene_map_from_samples(frames: Sequence[DrivingSample], merge_tolerance_m: float = 0.3) -> SceneMap:
     """Rebuild a scene's global vector map from its frames' cut polylines (see the module doc); a
     divider point within ``merge_tolerance_m`` of a known divider continues that line."""
-    from shapely.geometry import LineString, MultiPoint, Point, Polygon, box
-    from shapely.ops import polygonize, unary_union
+    from shapely.geometry import LineString, MultiPoint, Point, Polygon, box  # heavy: shapely
+    from shapely.ops import polygonize, unary_union  # heavy: shapely
 
     dividers: list[np.ndarray] = []
     crossing_pieces = []
@@ -109,8 +109,8 @@ def _extend_cut_ends(line: np.ndarray, metres: float = 1.0) -> np.ndarray:
 
 def _merge_divider(dividers: list, piece: np.ndarray, tolerance: float):
     """Add a divider piece to the scene's divider lines, extending a line it continues."""
-    from shapely.geometry import LineString
-    from shapely.ops import unary_union
+    from shapely.geometry import LineString  # heavy: shapely
+    from shapely.ops import unary_union  # heavy: shapely
 
     line = LineString(piece)
     if line.length < 1e-6:

@@ -25,6 +25,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+from pyquaternion import Quaternion
 
 from causalvad.geometry import DETECTION_CLASSES
 
@@ -132,8 +133,6 @@ def rotation_matrix(q) -> np.ndarray:
 
 def matrix_quaternion(r: np.ndarray) -> list[float]:
     """(w, x, y, z) of a (3,3) rotation matrix (w >= 0)."""
-    from pyquaternion import Quaternion
-
     q = Quaternion(matrix=np.asarray(r, dtype=np.float64), atol=1e-6)
     values = [q.w, q.x, q.y, q.z]
     return [-v for v in values] if values[0] < 0 else values

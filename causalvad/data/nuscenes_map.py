@@ -46,9 +46,9 @@ def map_elements(map_index: MapIndex, l2g: np.ndarray, contour_margin_m: float):
     """(M,20,2) polylines and (M,) labels in the lidar frame of pose ``l2g`` (4,4); ped crossings
     and the boundary cut to the patch shrunk by ``contour_margin_m`` (m)."""
     nusc_map = map_index.nusc_map
-    from shapely import affinity
-    from shapely.geometry import Polygon, box
-    from shapely.ops import unary_union
+    from shapely import affinity  # heavy: shapely
+    from shapely.geometry import Polygon, box  # heavy: shapely
+    from shapely.ops import unary_union  # heavy: shapely
 
     g2l = np.linalg.inv(l2g)
     corners = np.array([[X_MIN, Y_MIN], [X_MAX, Y_MIN], [X_MAX, Y_MAX], [X_MIN, Y_MAX]])
@@ -95,7 +95,7 @@ def _lines_of(geom) -> list:
     if geom.geom_type == "LineString":
         return [geom]
     if geom.geom_type == "LinearRing":
-        from shapely.geometry import LineString
+        from shapely.geometry import LineString  # heavy: shapely
 
         return [LineString(geom.coords)]
     if hasattr(geom, "geoms"):
@@ -106,8 +106,8 @@ def _lines_of(geom) -> list:
 def _outline_pieces(union, local_patch) -> list:
     """VAD's poly_geoms_to_instances: exteriors clockwise, holes counter-clockwise, cut to the patch,
     the pieces of one ring merged where they meet."""
-    from shapely.geometry import LinearRing, LineString
-    from shapely.ops import linemerge
+    from shapely.geometry import LinearRing, LineString  # heavy: shapely
+    from shapely.ops import linemerge  # heavy: shapely
 
     polygons = [g for g in getattr(union, "geoms", [union]) if g.geom_type == "Polygon"]
     pieces = []

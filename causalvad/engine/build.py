@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import torch
 
-from causalvad.config import RunConfig
+from causalvad.engine.run_config import RunConfig
+from causalvad.scis.attach import attach_scis
+from causalvad.scis.dictionary import ConfounderDictionary
 
 
 def build_model(cfg: RunConfig, dictionary=None, load_backbone_weights: bool = True) -> torch.nn.Module:
@@ -16,15 +18,12 @@ def build_model(cfg: RunConfig, dictionary=None, load_backbone_weights: bool = T
     (the ImageNet file) is not read and need not exist (the architecture is the same).
     """
     if cfg.model.arch == "sparsedrive":
-        from causalvad.model.sparse.model import SparseDrive as Planner
+        from causalvad.model.sparse.model import SparseDrive as Planner  # heavy: scipy
     else:
-        from causalvad.model.vad import VAD as Planner
+        from causalvad.model.vad import VAD as Planner  # heavy: scipy
 
     model = Planner(cfg.model, load_backbone_weights=load_backbone_weights)
     if cfg.scis.mode != "none":
-        from causalvad.scis.attach import attach_scis
-        from causalvad.scis.dictionary import ConfounderDictionary
-
         if dictionary is None:
             k_o, k_m, k_a = cfg.scis.k
             width = model.embed_dim
@@ -41,10 +40,10 @@ def loss_function(cfg: RunConfig):
     VAD's ``vad_loss``; for SparseDrive ``sparse_loss`` (vad_loss plus its planning candidates and
     ego status terms, causalvad/model/sparse/losses.py)."""
     if cfg.model.arch == "sparsedrive":
-        from causalvad.model.sparse.losses import sparse_loss
+        from causalvad.model.sparse.losses import sparse_loss  # heavy: scipy
 
         return lambda outputs, targets: sparse_loss(outputs, targets, cfg.model)
-    from causalvad.model.losses import vad_loss
+    from causalvad.model.losses import vad_loss  # heavy: scipy
 
     return lambda outputs, targets: vad_loss(outputs, targets, cfg.model.loss)
 

@@ -16,9 +16,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from causalvad.atomic import atomic_path
-from causalvad.config import RunConfig, saved_run_config
+from causalvad.data.batch import collate
 from causalvad.data.dataset import sequential_batches
 from causalvad.data.store import frame_count
 from causalvad.engine.build import build_model
@@ -27,6 +28,7 @@ from causalvad.engine.checkpoint import (
     load_checkpoint,
     load_model_state,
 )
+from causalvad.engine.run_config import RunConfig, saved_run_config
 
 REQUIRED_PREDICTION_FIELDS = ("token", "plan")
 
@@ -83,8 +85,6 @@ def _batches_in_order(store, batch_size: int, n: int):
 def _batches_by_lane(store, lanes: int, n: int):
     """(batch, frame indices, lanes) with each lane's frames in scene order (``scene_lanes``); the
     first frame of each scene is marked ``scene_start``, so it never reads its lane's previous BEV."""
-    from causalvad.data.batch import collate
-
     starts = store.scene_starts()[:n].copy()
     if n:
         starts[0] = True
@@ -99,9 +99,7 @@ def predict(model, store, batch_size: int = 8, limit: int = 0, progress: bool = 
     frame after its predecessor, and a scene's first frame starts afresh (as at batch size 1, up to
     float rounding). ``input_transform(inputs) -> inputs`` perturbs what the model reads (the
     robustness suites)."""
-    from tqdm import tqdm
-
-    from causalvad.model.vad import decode
+    from causalvad.model.vad import decode  # heavy: scipy
 
     temporal = _uses_previous_bev(model)
     device = next(model.parameters()).device

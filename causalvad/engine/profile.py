@@ -3,30 +3,31 @@ CUDA, fp32 or bf16 autocast (`causalvad profile --device cuda --amp bf16`)."""
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import platform
 import statistics
 import time
 
 import torch
 
-from causalvad.config import RunConfig
+from causalvad.data.batch import Inputs
 from causalvad.engine.build import build_model
+from causalvad.engine.precision import autocast, check_amp
+from causalvad.engine.run_config import RunConfig
+from causalvad.model.sparse.model import count_parameters as count_sparse
 from causalvad.model.vad import count_parameters
 
 
 def parameter_counter(cfg: RunConfig):
     """``count_parameters`` of ``cfg``'s planner (VAD's stages, or SparseDrive's: model/sparse/model.py)."""
     if cfg.model.arch == "sparsedrive":
-        from causalvad.model.sparse.model import count_parameters as count_sparse
-
         return count_sparse
     return count_parameters
 
 
 def dummy_inputs(cfg: RunConfig, batch_size: int = 1):
     """Inputs of the right shapes for ``cfg.model`` (random sensors, zero ego state)."""
-    from causalvad.data.batch import Inputs
-
     m = cfg.model
     b = batch_size
     inputs = Inputs(
@@ -47,8 +48,6 @@ def dummy_inputs(cfg: RunConfig, batch_size: int = 1):
 def camera_rig(height: int, width: int):
     """Six pinhole cameras in nuScenes order at 1.6 m, yawed 0, -55, 55, 180, 110, -110 degrees
     from the ego's forward axis, 70 degree horizontal field of view: (6,3,3), (6,4,4)."""
-    import math
-
     yaws = [0.0, -55.0, 55.0, 180.0, 110.0, -110.0]
     focal = (width / 2) / math.tan(math.radians(35.0))
     intrinsics = torch.tensor([[focal, 0, width / 2], [0, focal, height / 2], [0, 0, 1.0]]).expand(6, 3, 3).clone()
@@ -73,8 +72,6 @@ def _sync(device) -> None:
 def latency_ms(model: torch.nn.Module, inputs, repeats: int = 10, warmup: int = 2, device="cpu", amp: str = "none") -> float:
     """Median wall time (ms) of ``repeats`` forwards of ``model`` on ``inputs`` after ``warmup``
     untimed ones, on ``device`` (CUDA work is synchronised before each clock read) under ``amp``."""
-    from causalvad.engine.precision import autocast
-
     model.eval()
     with autocast(device, amp):
         for _ in range(warmup):
@@ -105,10 +102,6 @@ def profile(cfg: RunConfig, repeats: int = 10, compare_scis: bool = True, device
     (default 2 on CPU, 5 on CUDA: cuDNN picks its kernels on the first ones). Each model's entry
     has latency_ms, fps (1000 / latency) and, on CUDA, peak_memory_mib (the most memory torch
     held during that model's forwards, its weights included)."""
-    import dataclasses
-
-    from causalvad.engine.precision import check_amp
-
     check_amp(amp, "--amp")
     asked = device
     try:

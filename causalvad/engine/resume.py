@@ -11,7 +11,9 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-from causalvad.config import RunConfig, run_preset, to_dict
+from causalvad.config import to_dict
+from causalvad.engine.run_config import RunConfig, run_preset
+from causalvad.hashing import sha256_of_file
 
 # runtime knobs a resumed run may change: they do not alter what is computed
 RESUME_MAY_CHANGE = ("train.threads", "train.device")
@@ -42,8 +44,7 @@ def prepare_dictionary(cfg: RunConfig, dictionary_path):
         return cfg, None, None
     if dictionary_path is None:
         raise ValueError(f"scis.mode={cfg.scis.mode!r} needs --dictionary DICT (built by `causalvad build-dictionary`)")
-    from causalvad.hashing import sha256_of_file
-    from causalvad.scis.dictionary import ConfounderDictionary
+    from causalvad.scis.dictionary import ConfounderDictionary  # heavy: torch
 
     dictionary = ConfounderDictionary.load(dictionary_path)
     preset_k = tuple(run_preset(cfg.preset).scis.k)
@@ -60,8 +61,8 @@ def decide_resume(cfg: RunConfig, out_dir, resume: bool):
     """(resume, checkpoint state or None). An interrupted run (last.pt, no summary.json) whose
     saved config equals ``cfg`` is resumed even without ``resume``; anything else that would
     mix two runs raises with what differs."""
-    from causalvad.engine.checkpoint import CheckpointError, load_checkpoint
-    from causalvad.engine.inference import config_from_checkpoint
+    from causalvad.engine.checkpoint import CheckpointError, load_checkpoint  # heavy: torch
+    from causalvad.engine.inference import config_from_checkpoint  # heavy: torch
 
     out_dir = Path(out_dir)
     last_path = out_dir / "last.pt"
@@ -86,7 +87,7 @@ def decide_resume(cfg: RunConfig, out_dir, resume: bool):
 
 def check_resumed_dictionary(state: dict, record: dict | None, dictionary) -> None:
     """The dictionary given on resume must be the file the run trained with."""
-    from causalvad.scis.dictionary import DictionaryError
+    from causalvad.scis.dictionary import DictionaryError  # heavy: torch
 
     saved = state.get("dictionary")
     if record is None or not saved:

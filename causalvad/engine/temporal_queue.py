@@ -107,7 +107,7 @@ class TemporalQueue:
     def history_bev(self, model, history: np.ndarray, device, dropped: torch.Tensor | None = None) -> torch.Tensor:
         """(B,H*W,D): each row's newest history BEV, chained oldest to newest in eval mode without
         gradient; a row with no history is zeros (its frame's scene_start must be True)."""
-        from causalvad.model.vad import check_inputs
+        from causalvad.model.vad import check_inputs  # heavy: scipy
 
         modes = [(m, m.training) for m in model.modules()]
         model.eval()

@@ -22,9 +22,10 @@ from pathlib import Path
 import torch
 import torch.distributed as dist
 from torch.nn.parallel import DistributedDataParallel
+from tqdm import tqdm
 
 from causalvad.atomic import atomic_write_text
-from causalvad.config import RunConfig, save_yaml, to_dict
+from causalvad.config import save_yaml, to_dict
 from causalvad.data.batch import collate
 from causalvad.data.dataset import sequential_batches
 from causalvad.data.store import open_store, remove_stale_temps
@@ -34,17 +35,11 @@ from causalvad.engine.config import check_train_config
 from causalvad.engine.ego_dropout import drop_ego_status, ego_dropout_mask
 from causalvad.engine.precision import autocast
 from causalvad.engine.resume import check_resumed_dictionary, decide_resume, prepare_dictionary
+from causalvad.engine.run_config import RunConfig
 from causalvad.engine.schedule import lr_factor
 from causalvad.engine.selection import SELECTED_NAME, IndexSampler, prepare_selection
 from causalvad.engine.temporal_queue import TemporalQueue
-
-
-class NonFiniteLossError(RuntimeError):
-    pass
-
-
-class PeerLostError(RuntimeError):
-    """Under torchrun, a collective failed: another rank died or hung (or this one broke)."""
+from causalvad.errors import NonFiniteLossError, PeerLostError
 
 
 @dataclass
@@ -183,8 +178,6 @@ def planned_steps(train_cfg, train_store) -> int:
 
 def train(cfg: RunConfig, data_dir, out_dir, resume: bool = False, dictionary_path=None, progress: bool = True) -> dict:
     """Train ``cfg`` on ``data_dir``'s train split into ``out_dir``; returns a summary dict."""
-    from tqdm import tqdm
-
     check_train_config(cfg.train)
     loss_fn = loss_function(cfg)
     info = init_distributed(cfg.train.device)
@@ -239,7 +232,7 @@ def train(cfg: RunConfig, data_dir, out_dir, resume: bool = False, dictionary_pa
     tb = None
     if info.is_main:
         try:
-            from torch.utils.tensorboard import SummaryWriter
+            from torch.utils.tensorboard import SummaryWriter  # heavy: torch
 
             tb = SummaryWriter(str(out_dir / "tensorboard"))
         except ImportError:

@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from torch import nn
+from tqdm import tqdm
 
 from causalvad.atomic import atomic_path
 from causalvad.data.batch import Inputs, collate
@@ -140,8 +141,6 @@ def train_ego_mlp(samples: Sequence[DrivingSample], epochs: int | None = None, s
     losses = []
     epochs_iter = range(cfg.epochs)
     if progress:
-        from tqdm import tqdm
-
         epochs_iter = tqdm(epochs_iter, desc="ego-mlp", unit="epoch")
     model.train()
     for _ in epochs_iter:

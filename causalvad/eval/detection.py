@@ -86,10 +86,10 @@ def detection_metrics(pred_boxes: Sequence, pred_scores: Sequence, pred_labels: 
     m, rad), pred_scores[f] (M,), pred_labels[f] (M,) int in the 10-class order, pred_velocities[f]
     (M,2) m/s. Returns {"mAP", "NDS", "NDS_aae_zero", "tp_errors": {ATE, ASE, AOE, AVE, AAE},
     "per_class": {class: {"AP", "AP@0.5", ..., "ATE", ...}}, "classes", "num_frames", ...}."""
-    from nuscenes.eval.detection.algo import calc_ap, calc_tp
-    from nuscenes.eval.detection.config import config_factory
-    from nuscenes.eval.detection.constants import TP_METRICS
-    from nuscenes.eval.detection.data_classes import DetectionMetrics
+    from nuscenes.eval.detection.algo import calc_ap, calc_tp  # optional: nuscenes-devkit, the [nuscenes] extra
+    from nuscenes.eval.detection.config import config_factory  # optional: nuscenes-devkit, the [nuscenes] extra
+    from nuscenes.eval.detection.constants import TP_METRICS  # optional: nuscenes-devkit, the [nuscenes] extra
+    from nuscenes.eval.detection.data_classes import DetectionMetrics  # optional: nuscenes-devkit, the [nuscenes] extra
 
     cfg = config or DetectionMetricConfig()
     if cfg.mean_over not in ("present", "all"):

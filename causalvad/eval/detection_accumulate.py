@@ -147,8 +147,10 @@ def _match(gt: BoxArrays, pred: BoxArrays, g_rows: np.ndarray, p_rows: np.ndarra
 def accumulate(gt: BoxArrays, pred: BoxArrays, class_index: int, dist_ths: Sequence[float]) -> list:
     """The devkit's ``accumulate(gt, pred, class_name, center_distance, th)`` for every th of
     ``dist_ths`` (m): -> one ``DetectionMetricData`` per threshold, in their order."""
-    from nuscenes.eval.common.utils import cummean
-    from nuscenes.eval.detection.data_classes import DetectionMetricData
+    from nuscenes.eval.common.utils import cummean  # optional: nuscenes-devkit, the [nuscenes] extra
+    from nuscenes.eval.detection.data_classes import (
+        DetectionMetricData,
+    )  # optional: nuscenes-devkit, the [nuscenes] extra
 
     class_name = DETECTION_CLASSES[class_index]
     g_rows = np.flatnonzero(gt.labels == class_index)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
 from collections import Counter
 from pathlib import Path
 
@@ -20,6 +21,15 @@ import torch
 
 from causalvad.data.dataset import sequential_batches
 from causalvad.data.store import frame_count, open_store
+from causalvad.engine.checkpoint import check_scorable, describe_checkpoint
+from causalvad.engine.inference import load_predictions, load_trained, predict
+from causalvad.eval.baselines import ConstantVelocity, load_ego_mlp, save_ego_mlp, train_ego_mlp
+from causalvad.eval.detection import detection_metrics_from_predictions
+from causalvad.eval.grouping import group_indices
+from causalvad.eval.map_ap import map_ap_from_predictions
+from causalvad.eval.planning import planning_metrics
+from causalvad.eval.robustness import context_noise as noise_context
+from causalvad.eval.robustness import perturb_ego_velocity
 
 BASELINES = ("constant-velocity", "ego-mlp")
 
@@ -65,10 +75,6 @@ def parse_context_noise(spec: str | None) -> dict | None:
 def ego_mlp_for(data_dir, seed: int = 0, progress: bool = False, cache_dir=None):
     """The ego-status MLP trained on ``data_dir``'s train split, cached beside the store
     (``DATA/baselines``) or, where the store is read-only, in ``cache_dir/baselines``."""
-    import os
-
-    from causalvad.eval.baselines import load_ego_mlp, save_ego_mlp, train_ego_mlp
-
     name = f"ego-mlp-seed{seed}.pt"
     places = [Path(data_dir) / "baselines"] + ([Path(cache_dir) / "baselines"] if cache_dir is not None else [])
     for folder in places:
@@ -89,9 +95,6 @@ def ego_mlp_for(data_dir, seed: int = 0, progress: bool = False, cache_dir=None)
 
 def baseline_predictions(name: str, data_dir, store, limit: int = 0, perturb: dict | None = None, seed: int = 0) -> dict:
     """Plans of a baseline planner over ``store`` (token, plan, command)."""
-    from causalvad.eval.baselines import ConstantVelocity
-    from causalvad.eval.robustness import perturb_ego_velocity
-
     if name == "constant-velocity":
         planner = ConstantVelocity()
     elif name == "ego-mlp":
@@ -110,10 +113,6 @@ def baseline_predictions(name: str, data_dir, store, limit: int = 0, perturb: di
 
 def model_predictions(model, store, limit: int = 0, perturb: dict | None = None, context_noise: dict | None = None,
                       progress: bool = True, seed: int = 0) -> dict:
-    from causalvad.engine.inference import predict
-    from causalvad.eval.robustness import context_noise as noise_context
-    from causalvad.eval.robustness import perturb_ego_velocity
-
     transform = None if perturb is None else (lambda inputs: perturb_ego_velocity(inputs, **perturb))
     noise = contextlib.nullcontext() if context_noise is None else noise_context(model, seed=seed, **context_noise)
     with noise:
@@ -149,9 +148,6 @@ def align(predictions: dict, store, limit: int = 0, allow_partial: bool = True,
 def planning_by(plans: np.ndarray, samples: list, by: str, protocol: str = "stp3", collision: str = "grid") -> dict:
     """Planning metrics per group of frames: ``by`` is ``command`` (ST / LR), ``command_name`` or
     any key of the samples' ``context`` (e.g. ``intersection``, ``road_type``, ``split``)."""
-    from causalvad.eval.grouping import group_indices
-    from causalvad.eval.planning import planning_metrics
-
     return {name: planning_metrics(plans[idx], [samples[i] for i in idx], protocol=protocol, collision=collision)
             for name, idx in group_indices(samples, by).items()}
 
@@ -159,8 +155,6 @@ def planning_by(plans: np.ndarray, samples: list, by: str, protocol: str = "stp3
 def score(predictions: dict, samples: list, protocol: str = "stp3", collision: str = "grid", upstream: bool = True,
           group_by: tuple[str, ...] = ()) -> dict:
     """METRICS.json content for aligned predictions and samples."""
-    from causalvad.eval.planning import planning_metrics
-
     plans = np.asarray(predictions["plan"], dtype=np.float64)
     result = {"planning": planning_metrics(plans, samples, protocol=protocol, collision=collision)}
     result["protocol"] = protocol
@@ -175,9 +169,7 @@ def score(predictions: dict, samples: list, protocol: str = "stp3", collision: s
 
 def upstream_metrics(predictions: dict, samples: list) -> dict:
     """Detection (mAP, NDS), map (chamfer AP) and motion (minADE, minFDE, MR) blocks."""
-    from causalvad.eval.detection import detection_metrics_from_predictions
-    from causalvad.eval.map_ap import map_ap_from_predictions
-    from causalvad.eval.motion import motion_metrics_from_predictions
+    from causalvad.eval.motion import motion_metrics_from_predictions  # heavy: scipy
 
     return {
         "detection": detection_metrics_from_predictions(predictions, samples),
@@ -192,9 +184,6 @@ def evaluate(data_dir, split: str, checkpoint=None, predictions_path=None, proto
     """Everything `causalvad evaluate` prints: see the module docstring. A predictions file
     must cover every frame of the split once (``allow_partial`` scores a subset, and
     ``coverage`` in the result says how much)."""
-    from causalvad.engine.checkpoint import check_scorable, describe_checkpoint
-    from causalvad.engine.inference import load_predictions, load_trained
-
     if (checkpoint is None) == (predictions_path is None):
         raise ValueError("give exactly one of --checkpoint (a run, or constant-velocity / ego-mlp) and --predictions")
     store = open_store(data_dir, split)

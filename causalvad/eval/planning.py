@@ -178,7 +178,7 @@ def _box_corners(params: np.ndarray) -> np.ndarray:
 
 def polygon_collisions(traj: np.ndarray, agents: np.ndarray, agents_valid: np.ndarray, cfg: PlanningMetricConfig) -> np.ndarray:
     """SparseDrive's collision per step: rotated ego polygon against rotated agent polygons -> (T,) bool."""
-    import shapely
+    import shapely  # heavy: shapely
 
     if len(agents) == 0:
         return np.zeros(len(traj), bool)

@@ -5,11 +5,23 @@
   model_preset(name)            "smoke" | "nano" | "tiny" -> ModelConfig
   vad_loss(outputs, targets, cfg.loss) -> {term: tensor, "total": tensor}
   decode(outputs, score_threshold) -> Predictions
+
+Imports: data/ and the base floor. ``model.config`` loads no torch; the names above load the
+modules that define them on first use, so reading a config (the CLI's presets) stays light.
 """
 
-from causalvad.model.config import LossConfig, ModelConfig, model_preset
-from causalvad.model.losses import vad_loss
-from causalvad.model.predictions import Predictions, decode
-from causalvad.model.vad import VAD, VADOutputs, count_parameters
+import importlib
 
-__all__ = ["VAD", "VADOutputs", "ModelConfig", "LossConfig", "model_preset", "vad_loss", "decode", "Predictions", "count_parameters"]
+_EXPORTS = {
+    "VAD": "causalvad.model.vad", "VADOutputs": "causalvad.model.vad", "count_parameters": "causalvad.model.vad",
+    "ModelConfig": "causalvad.model.config", "LossConfig": "causalvad.model.config", "model_preset": "causalvad.model.config",
+    "vad_loss": "causalvad.model.losses", "Predictions": "causalvad.model.predictions", "decode": "causalvad.model.predictions",
+}
+
+__all__ = list(_EXPORTS)
+
+
+def __getattr__(name):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'causalvad.model' has no attribute {name!r}")

@@ -46,6 +46,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
+from causalvad.geometry import DETECTION_CLASSES
+
 EGO_STATUS_MODES = ("none", "can_bus", "can_bus_planner")
 ARCHS = ("vad", "sparsedrive")
 BEV_ENCODERS = ("raster", "camera")
@@ -128,7 +130,6 @@ class LossConfig:
                               ("motion_best_mode_at", ("final", "last_valid"))):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"LossConfig.{name} is {getattr(self, name)!r}; expected one of {allowed}")
-        from causalvad.geometry import DETECTION_CLASSES
 
         for c in self.collision_classes:
             if not (c in DETECTION_CLASSES or str(c).isdigit() and int(c) < len(DETECTION_CLASSES)):

@@ -1,19 +1,27 @@
 """causalvad.scis: the sparse causal intervention scheme (confounder dictionary, PDM, IDM).
 
-Stage 1: ``build_dictionary(model, batches, cfg, work_dir, checkpoint_hash).save(path)``.
+Stage 1: ``build_dictionary(model, batches, cfg, work_dir, checkpoint_hash).save(path)``
+(``engine.dictionary_pipeline`` runs it from a checkpoint and a store).
 Stage 2: ``attach_scis(model, ConfounderDictionary.load(path), cfg)`` then train from scratch.
+
+Imports: model/, data/ and the base floor. ``scis.config`` loads no torch; the names below load
+the modules that define them on first use, so reading a config stays light.
 """
 
-from causalvad.scis.attach import attach_scis
-from causalvad.scis.build import build_dictionary
-from causalvad.scis.cluster import ClusteringError, cluster
-from causalvad.scis.collect import CollectionError, collect_queries
-from causalvad.scis.config import SCISConfig
-from causalvad.scis.dictionary import ConfounderDictionary, DictionaryError
-from causalvad.scis.idm import IDM
-from causalvad.scis.pdm import PDM
+import importlib
 
-__all__ = [
-    "IDM", "PDM", "ClusteringError", "CollectionError", "ConfounderDictionary", "DictionaryError", "SCISConfig",
-    "attach_scis", "build_dictionary", "cluster", "collect_queries",
-]
+_EXPORTS = {
+    "attach_scis": "causalvad.scis.attach", "build_dictionary": "causalvad.scis.build",
+    "ClusteringError": "causalvad.scis.cluster", "cluster": "causalvad.scis.cluster",
+    "CollectionError": "causalvad.scis.collect", "collect_queries": "causalvad.scis.collect",
+    "SCISConfig": "causalvad.scis.config", "ConfounderDictionary": "causalvad.scis.dictionary",
+    "DictionaryError": "causalvad.scis.dictionary", "IDM": "causalvad.scis.idm", "PDM": "causalvad.scis.pdm",
+}
+
+__all__ = list(_EXPORTS)
+
+
+def __getattr__(name):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'causalvad.scis' has no attribute {name!r}")

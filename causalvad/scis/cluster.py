@@ -52,7 +52,7 @@ def _n_init(algorithm: str, n_init: int) -> int:
 
 
 def _kmeans_in_memory(data: np.ndarray, k: int, algorithm: str, seed: int, n_init: int, max_iter: int) -> np.ndarray:
-    from sklearn.cluster import KMeans
+    from sklearn.cluster import KMeans  # heavy: scikit-learn
 
     km = KMeans(n_clusters=k, init="k-means++" if algorithm == "kmeans++" else "random",
                 n_init=_n_init(algorithm, n_init), max_iter=max_iter, random_state=seed)
@@ -62,7 +62,7 @@ def _kmeans_in_memory(data: np.ndarray, k: int, algorithm: str, seed: int, n_ini
 
 def _kmeans_streamed(embeddings, k: int, algorithm: str, seed: int, cfg: SCISConfig, progress: bool) -> np.ndarray:
     """MiniBatchKMeans over blocks read from disk; starts from K-means on a random subsample."""
-    from sklearn.cluster import MiniBatchKMeans
+    from sklearn.cluster import MiniBatchKMeans  # heavy: scikit-learn
 
     rng = np.random.default_rng(seed)
     init_data = random_subsample(embeddings, max(cfg.minibatch_init_rows, k), rng)
@@ -86,8 +86,8 @@ def _kmeans_streamed(embeddings, k: int, algorithm: str, seed: int, cfg: SCISCon
 
 
 def _kmedoids(embeddings, k: int, seed: int, cfg: SCISConfig) -> np.ndarray:
-    import kmedoids
-    from sklearn.metrics.pairwise import euclidean_distances
+    import kmedoids  # heavy: kmedoids
+    from sklearn.metrics.pairwise import euclidean_distances  # heavy: scikit-learn
 
     rng = np.random.default_rng(seed)
     sub = random_subsample(embeddings, cfg.kmedoids_subsample, rng)
@@ -98,10 +98,10 @@ def _kmedoids(embeddings, k: int, seed: int, cfg: SCISConfig) -> np.ndarray:
 
 def _faiss(embeddings, k: int, algorithm: str, seed: int, cfg: SCISConfig) -> np.ndarray:
     try:
-        import faiss
+        import faiss  # optional: faiss-cpu, the [faiss] extra
     except ImportError:
         raise ClusteringError("scis.backend=faiss needs the faiss package: pip install 'causalvad[faiss]'") from None
-    from sklearn.cluster import kmeans_plusplus
+    from sklearn.cluster import kmeans_plusplus  # heavy: scikit-learn
 
     rng = np.random.default_rng(seed)
     data = np.ascontiguousarray(random_subsample(embeddings, cfg.faiss_max_rows, rng))

@@ -35,6 +35,8 @@ from torch import nn
 from tqdm.auto import tqdm
 
 from causalvad.atomic import atomic_write_text
+from causalvad.model.box_code import encode_boxes
+from causalvad.model.config import LossConfig
 from causalvad.scis.config import SCISConfig
 
 SETS = ("objects", "map", "agents")
@@ -228,10 +230,8 @@ def _matched_masks(model: nn.Module, outputs, item, seen: dict) -> dict:
     """Boolean (B,N) masks of the queries the Hungarian matcher assigns to ground truth: object
     and agent queries by the detection matching, map queries by the map matching, each on the
     last decoder layer with the model's loss cost weights (``model.losses`` match the same way)."""
-    from causalvad.model.box_code import encode_boxes
-    from causalvad.model.config import LossConfig
-    from causalvad.model.losses import map_targets
-    from causalvad.model.matching import match_detection, match_map
+    from causalvad.model.losses import map_targets  # heavy: scipy
+    from causalvad.model.matching import match_detection, match_map  # heavy: scipy
 
     targets = getattr(item, "targets", None)
     if targets is None:

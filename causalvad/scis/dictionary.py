@@ -19,6 +19,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
+from safetensors import safe_open
+from safetensors.torch import save
 
 from causalvad.atomic import atomic_write_bytes
 
@@ -117,8 +119,6 @@ class ConfounderDictionary:
         }
 
     def save(self, path: str | os.PathLike) -> Path:
-        from safetensors.torch import save
-
         path = Path(path)
         tensors = {name: getattr(self, name).detach().to("cpu", torch.float32).contiguous() for name in TENSOR_NAMES}
         data = save(tensors, metadata=self.metadata())
@@ -127,8 +127,6 @@ class ConfounderDictionary:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "ConfounderDictionary":
-        from safetensors import safe_open
-
         path = Path(path)
         where = f"confounder dictionary {path}"
         if not path.is_file():

@@ -13,7 +13,7 @@ planner's is reported.
 
 Per metric: each planner's value (the mean over its seeds of the value over routes), its 95 %
 bootstrap interval, and the paired difference to the reference with its interval. The bootstrap is
-``audit.estimate``'s: the routes are drawn once per replicate for every planner (they drove the
+``eval.bootstrap``'s: the routes are drawn once per replicate for every planner (they drove the
 same routes, so a route's difficulty cancels in the difference), and each planner draws its own
 seeds. With one seed per planner the interval holds no training noise: it says how much the
 routes could move the number, not the training.
@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from causalvad.audit.estimate import DEFAULT_REPLICATES, Estimand, difference_interval, interval, ratio
+from causalvad.eval.bootstrap import DEFAULT_REPLICATES, Estimand, difference_interval, interval, ratio
 
 ROUTE_KEYS = ("split", "world_seed", "reactive", "replan_hz", "pdms_every_s")
 ROUTE_METRICS = ("driving_score", "route_completion", "success_rate", "collisions_per_route")

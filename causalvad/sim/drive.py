@@ -15,10 +15,14 @@ import json
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
+from causalvad.atomic import atomic_write_text
 from causalvad.sim.driving_score import aggregate
 from causalvad.sim.pdms import aggregate_pdms
-from causalvad.sim.routes import ABILITIES
+from causalvad.sim.routes import ABILITIES, draw_route
+from causalvad.sim.video import write_route_video
+from causalvad.sim.workers import drive_sharded, shard_jobs
 
 
 def round_floats(x):
@@ -42,7 +46,7 @@ def round_floats(x):
 def drive_route(env, planner, route) -> dict:
     """Drive one route closed loop, one planner call per step (the serial path) -> its record;
     the env keeps its history for a video."""
-    from causalvad.sim.vector import route_record
+    from causalvad.sim.vector import route_record  # heavy: torch
 
     obs, info = env.reset(options={"route_object": route})
     planner.reset()
@@ -67,9 +71,8 @@ def run_drive(world, split: str, planner_spec, data_dir=None, routes: int = 10, 
     recorded, since a learned planner's plans differ in the last float bits between sizes.
     ``workers`` > 1: routes sharded over that many processes (``sim.workers``; a spec only).
     """
-    from causalvad.sim.planners import PLANNER_BATCH, make_planner
-    from causalvad.sim.routes import draw_route
-    from causalvad.sim.vector import drive_many
+    from causalvad.sim.planners import PLANNER_BATCH, make_planner  # heavy: torch
+    from causalvad.sim.vector import drive_many  # heavy: torch
 
     if routes < 1:
         raise ValueError(f"--routes {routes}: expected at least 1")
@@ -86,15 +89,11 @@ def run_drive(world, split: str, planner_spec, data_dir=None, routes: int = 10, 
         planner, record, name = planner_spec, {"object": type(planner_spec).__name__}, type(planner_spec).__name__
     bar = None
     if progress:
-        from tqdm import tqdm
-
         bar = tqdm(total=routes, desc=f"drive {name} on {split}", unit="route")
     videos: dict[int, str] = {}
 
     def on_done(position, env, rec):
         if video_dir is not None and position < video:
-            from causalvad.sim.video import write_route_video
-
             videos[position] = str(write_route_video(env, Path(video_dir) / f"{env.route.name}.gif"))
 
     indices = list(range(first_route, first_route + routes))
@@ -103,9 +102,7 @@ def run_drive(world, split: str, planner_spec, data_dir=None, routes: int = 10, 
     if workers > 1:
         if not isinstance(planner_spec, str):
             raise ValueError("workers > 1 needs a planner spec (each worker loads its own planner), not a planner object")
-        import torch
-
-        from causalvad.sim.workers import drive_sharded, shard_jobs
+        import torch  # heavy: torch
 
         base = {"world": world, "split": split, "spec": planner_spec, "data_dir": data_dir, "perturb": perturb, "seed": seed,
                 "duration_s": duration_s, "video": video, "video_dir": video_dir, "options": options}
@@ -138,8 +135,6 @@ def run_drive(world, split: str, planner_spec, data_dir=None, routes: int = 10, 
 
 
 def write_drive_json(path, result: dict) -> None:
-    from causalvad.atomic import atomic_write_text
-
     atomic_write_text(path, json.dumps(result, indent=1, sort_keys=True) + "\n")
 
 

@@ -22,11 +22,12 @@ import dataclasses
 
 import numpy as np
 
+from causalvad.sim.drive import round_floats
 from causalvad.sim.routes import make_route
 from causalvad.world.agents import CLASS, SIZES, AgentSpec, speed_schedule
 from causalvad.world.expert import EGO_FRONT, IDM_S0
-from causalvad.world.roads import straight_road
 from causalvad.world.latents import draw_latents
+from causalvad.world.roads import straight_road
 from causalvad.world.scenario import Scene
 from causalvad.world.simulate import run_scene
 
@@ -83,9 +84,8 @@ def run_inertia(world, planner_spec, data_dir=None, routes: int = 10, perturb=No
                 seed: int = 0, batch: int = 8, planner_batch: int | None = None) -> dict:
     """The inertia test on ``routes`` routes (``planner_spec``: a spec or a planner object, as
     ``drive.run_drive``; ``batch`` routes in flight, which does not change the result)."""
-    from causalvad.sim.drive import round_floats
-    from causalvad.sim.planners import PLANNER_BATCH, make_planner
-    from causalvad.sim.vector import drive_many
+    from causalvad.sim.planners import PLANNER_BATCH, make_planner  # heavy: torch
+    from causalvad.sim.vector import drive_many  # heavy: torch
 
     if isinstance(planner_spec, str):
         planner, _ = make_planner(planner_spec, data_dir, None, perturb=perturb, seed=seed)

@@ -74,7 +74,7 @@ def score_route_frames(route, planner, world, every_s: float = 2.0, road: RoadGe
     """[per-frame PDMS record] over ``frame_steps(route, every_s)``, one planner call per frame
     (the serial path; ``sim.vector`` batches the same frames). ``planner(sample)`` -> (6,2); the
     expert planner (``planners.ExpertPlanner``) is asked through ``expert_plan`` on the log."""
-    from causalvad.sim.planners import ExpertPlanner, expert_plan
+    from causalvad.sim.planners import ExpertPlanner, expert_plan  # heavy: torch
 
     road = road or RoadGeometry(route.sim.scene.road)
     frames = []

@@ -1,7 +1,7 @@
 """Closed-loop planners: one interface, ``planner(sample: DrivingSample) -> plan (6,2)`` (ego frame
 of the sample, m, at 0.5 ... 3.0 s), plus ``reset()`` at each route start.
 
-  RUN or RUN/last.pt     a trained VAD / CausalVAD, its final checkpoint (``audit.planners``'
+  RUN or RUN/last.pt     a trained VAD / CausalVAD, its final checkpoint (``eval.planners``'
                          ``load_planner``, which refuses a checkpoint selected on val); a temporal model gets its
                          previous BEV within a route
   constant-velocity      ``eval.baselines.ConstantVelocity``
@@ -27,14 +27,19 @@ sample alone, exactly as ``__call__`` does: the serial path's bytes.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import torch
 
-from dataclasses import dataclass
-
 from causalvad.data.batch import collate
 from causalvad.data.sample import DrivingSample
+from causalvad.eval.baselines import ConstantVelocity
+from causalvad.eval.evaluate import ego_mlp_for
+from causalvad.eval.planners import load_planner
+from causalvad.eval.robustness import perturb_ego_velocity
 from causalvad.geometry import FUTURE_STEPS
+from causalvad.sim.observe import window
 from causalvad.world.expert import EgoTrack, simulate_expert
 from causalvad.world.frames import EgoFrame
 from causalvad.world.simulate import cone_positions
@@ -81,8 +86,6 @@ class InputsPlanner:
 
     @torch.no_grad()
     def __call__(self, sample) -> np.ndarray:
-        from causalvad.eval.robustness import perturb_ego_velocity
-
         inputs = collate([sample]).inputs
         if self.perturb:
             inputs = perturb_ego_velocity(inputs, **self.perturb)
@@ -91,8 +94,6 @@ class InputsPlanner:
     @torch.no_grad()
     def plan_batch(self, queries: list, size: int = PLANNER_BATCH):
         """-> (plans (N,6,2) float64 ego frame m, [None] * N)."""
-        from causalvad.eval.robustness import perturb_ego_velocity
-
         out = []
         for chunk, samples in fixed_chunks(queries, size):
             inputs = collate(samples).inputs
@@ -116,8 +117,6 @@ class ModelPlanner:
 
     @torch.no_grad()
     def __call__(self, sample) -> np.ndarray:
-        from causalvad.eval.robustness import perturb_ego_velocity
-
         inputs = collate([sample], scene_start=[self.prev_bev is None]).inputs.to(self.device)
         if self.perturb:
             inputs = perturb_ego_velocity(inputs, **self.perturb)
@@ -129,8 +128,6 @@ class ModelPlanner:
     def plan_batch(self, queries: list, size: int = PLANNER_BATCH):
         """-> (plans (N,6,2) float64 ego frame m, states: the BEV (H*W,D) per query for a
         temporal model, else None). A query whose state is None starts a scene (as ``reset``)."""
-        from causalvad.eval.robustness import perturb_ego_velocity
-
         out, states = [], []
         for chunk, samples in fixed_chunks(queries, size):
             starts = [q.state is None for q in chunk] + [True] * (len(samples) - len(chunk))
@@ -182,8 +179,6 @@ def _stack(parts: list) -> np.ndarray:
 
 def expert_plan(route, ego: EgoTrack, tracks, step: int) -> np.ndarray:
     """The expert's 3 s plan from the ego state at sim ``step`` (ego frame, (6,2) m)."""
-    from causalvad.sim.observe import window
-
     scene = route.sim.scene
     per = int(round(0.5 / scene.dt))
     steps = FUTURE_STEPS * per + 2
@@ -201,9 +196,6 @@ def make_planner(spec: str, data_dir, env=None, perturb: dict | None = None, dev
     """(callable planner, record of what was loaded) for ``--checkpoint spec``. ``env``: the env
     the expert's ``__call__`` reads (its ``plan_batch`` reads each query instead); ``cache_dir``:
     where ego-mlp caches its weights when ``data_dir`` is read-only."""
-    from causalvad.eval.baselines import ConstantVelocity
-    from causalvad.eval.evaluate import ego_mlp_for
-
     spec = str(spec)
     if spec == "expert":
         return ExpertPlanner(env), {"expert": "world.expert.simulate_expert, re-planned from the simulated ego"}
@@ -215,7 +207,6 @@ def make_planner(spec: str, data_dir, env=None, perturb: dict | None = None, dev
         if data_dir is None:
             raise ValueError("--checkpoint ego-mlp needs --data (it trains on the world's train split)")
         return InputsPlanner(ego_mlp_for(data_dir, seed=seed, cache_dir=cache_dir), perturb), {"baseline": spec, "seed": seed}
-    from causalvad.audit.planners import load_planner
 
     loaded = load_planner(spec, data_dir, device=device, seed=seed)  # final checkpoint; refuses one selected on val
     return ModelPlanner(loaded.model, perturb), loaded.record

@@ -26,6 +26,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from causalvad.world.config import SPLITS, WorldConfig, check_split
+from causalvad.world.latents import draw_latents
+from causalvad.world.scenario import build_scene
 from causalvad.world.simulate import SceneFailed, SimulatedScene, run_scene
 
 ROUTE_STREAM = 7  # third entropy word: keeps route seeds apart from the stored shards' scenes
@@ -109,9 +111,6 @@ def draw_route(cfg: WorldConfig, split: str, index: int, duration_s: tuple | flo
                time_slack_s: float = TIME_SLACK_S) -> Route:
     """Route ``index`` of ``split`` (see the module doc). ``duration_s``: a (lo, hi) range the
     duration is drawn from (default 20..40 s) or a fixed value."""
-    from causalvad.world.latents import draw_latents
-    from causalvad.world.scenario import build_scene
-
     check_split(split)
     if not isinstance(index, (int, np.integer)) or index < 0:
         raise ValueError(f"route index {index!r}: expected an integer >= 0")

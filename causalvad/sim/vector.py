@@ -25,7 +25,10 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass, field
 
+from causalvad.sim.driving_score import route_score
+from causalvad.sim.pdms_frames import expert_context, frame_observations, score_frame
 from causalvad.sim.planners import PLANNER_BATCH, Query
+from causalvad.sim.roadmap import RoadGeometry
 
 
 @dataclass
@@ -44,8 +47,6 @@ class _Run:
 
 def route_record(env, route, info: dict) -> dict:
     """The DRIVE.json record of the route ``env`` has just driven (``drive.drive_route``'s)."""
-    from causalvad.sim.driving_score import route_score
-
     mon = env.monitor
     score = route_score(mon.route_completion, mon.infractions)
     lat = route.sim.scene.latents
@@ -64,8 +65,7 @@ def drive_many(world, split: str, planner, routes: list, reactive: bool = False,
     ``on_done(position, env, record)`` runs when a route ends, before its env is reused (videos,
     the inertia test's speed trace); ``progress``: a tqdm-like object, ``update(1)`` per route.
     """
-    from causalvad.sim.env import DrivingEnv
-    from causalvad.sim.pdms_frames import expert_context, frame_observations, score_frame
+    from causalvad.sim.env import DrivingEnv  # heavy: gymnasium
 
     if batch < 1:
         raise ValueError(f"batch {batch}: expected the number of routes in flight, >= 1")
@@ -120,9 +120,6 @@ def pdms_many(world, split: str, planner, routes: list, perturbs: dict, every_s:
     ``perturbs`` entry ({label: perturb dict or None}, set as ``planner.perturb``) ->
     {label: [frame record, in route then frame order]}. Each frame is rendered once; ``batch``
     routes share the planner calls (which, as in ``drive_many``, does not change the result)."""
-    from causalvad.sim.pdms_frames import expert_context, frame_observations, score_frame
-    from causalvad.sim.roadmap import RoadGeometry
-
     out: dict[str, list[dict]] = {label: [] for label in perturbs}
     before = getattr(planner, "perturb", None)
     for start in range(0, len(routes), batch):

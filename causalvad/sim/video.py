@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from causalvad.atomic import atomic_path
 from causalvad.geometry import box_corners
 from causalvad.sim.collisions import ego_corners
 
@@ -18,14 +19,12 @@ PAINT = {"yellow": "#d4a017", "white": "#999999", "crossing": "#6699cc", "curb":
 
 def write_route_video(env, path, fps: int = 4) -> Path:
     """The route ``env`` has just driven -> ``path`` (.gif or .mp4), written atomically."""
-    import matplotlib
+    import matplotlib  # heavy: matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.animation import FFMpegWriter, FuncAnimation, PillowWriter
-    from matplotlib.patches import Polygon
-
-    from causalvad.atomic import atomic_path
+    import matplotlib.pyplot as plt  # heavy: matplotlib
+    from matplotlib.animation import FFMpegWriter, FuncAnimation, PillowWriter  # heavy: matplotlib
+    from matplotlib.patches import Polygon  # heavy: matplotlib
 
     path = Path(path)
     if path.suffix not in (".gif", ".mp4"):

@@ -9,18 +9,20 @@ holding OpenMP / torch threads); each worker uses ``threads`` torch threads (the
 
 from __future__ import annotations
 
+import multiprocessing as mp
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
 
 def drive_shard(job: dict) -> list[tuple[int, dict, list]]:
     """One worker's routes -> [(position, record, PDMS frames)]. ``job``: world, split, spec,
     data_dir, perturb, seed, indices [(position, route index)], duration_s, threads, video,
     video_dir, and ``drive_many`` keyword arguments under 'options'."""
-    from pathlib import Path
+    import torch  # heavy: torch
 
-    import torch
-
-    from causalvad.sim.planners import make_planner
-    from causalvad.sim.routes import draw_route
-    from causalvad.sim.vector import drive_many
+    from causalvad.sim.planners import make_planner  # heavy: scipy, shapely, torch
+    from causalvad.sim.routes import draw_route  # heavy: scipy, shapely
+    from causalvad.sim.vector import drive_many  # heavy: scipy, shapely, torch
 
     torch.set_num_threads(int(job["threads"]))
     world, split = job["world"], job["split"]
@@ -32,7 +34,7 @@ def drive_shard(job: dict) -> list[tuple[int, dict, list]]:
     def on_done(local, env, rec):
         position = positions[local]
         if job["video_dir"] is not None and position < job["video"]:
-            from causalvad.sim.video import write_route_video
+            from causalvad.sim.video import write_route_video  # heavy: scipy, shapely  # heavy: scipy, shapely
 
             videos[position] = str(write_route_video(env, Path(job["video_dir"]) / f"{env.route.name}.gif"))
 
@@ -47,9 +49,6 @@ def drive_shard(job: dict) -> list[tuple[int, dict, list]]:
 
 def drive_sharded(jobs: list[dict], workers: int) -> list[tuple[int, dict, list]]:
     """Run ``drive_shard`` jobs on ``workers`` processes -> their results, sorted by position."""
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
-
     with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
         parts = list(pool.map(drive_shard, jobs))
     return sorted((item for part in parts for item in part), key=lambda item: item[0])

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Mapping
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from causalvad.geometry import COMMANDS
 from causalvad.viz.style import COMMAND_COLORS, check_png_path, checked_array, new_figure, save_figure
@@ -24,8 +25,7 @@ def tsne_embedding(features: np.ndarray, seed: int = 0, max_iter: int = 500) -> 
     Runs on one thread: sklearn's Barnes-Hut gradient is OpenMP-parallel, and on a small shared
     machine its thread barriers stall behind other processes (measured on 2 busy cores: 13-22 s
     with the default threads against 0.9-1.8 s with one, 500 x 256 points)."""
-    from sklearn.manifold import TSNE
-    from threadpoolctl import threadpool_limits
+    from sklearn.manifold import TSNE  # heavy: scikit-learn
 
     n = len(features)
     perplexity = min(30.0, max(1.0, (n - 1) / 3.0))
@@ -43,8 +43,7 @@ def plot_tsne(ego_queries: Mapping[str, np.ndarray], commands, path, seed: int =
     N frames in the same order); commands (N,) int, 0 right, 1 left, 2 straight. When N >
     max_points the same ``max_points`` frames (drawn with ``seed``) are used for every method.
     """
-    from sklearn.metrics import silhouette_score
-    from threadpoolctl import threadpool_limits
+    from sklearn.metrics import silhouette_score  # heavy: scikit-learn
 
     path = check_png_path(path)
     where = f"plot_tsne({path.name})"

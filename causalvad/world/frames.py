@@ -53,6 +53,7 @@ from causalvad.geometry import (
 )
 from causalvad.world.agents import CLASS
 from causalvad.world.config import WorldConfig
+from causalvad.world.raster import render_raster
 from causalvad.world.roads import JUNCTION_HALF
 from causalvad.world.simulate import SimulatedScene
 
@@ -233,14 +234,12 @@ def build_frames(sim: SimulatedScene, cfg: WorldConfig, split: str, scene_index:
         )
         rng = frame_rngs[k]
         if "raster" in sensors:
-            from causalvad.world.raster import render_raster
-
             prev_xy = fr.points(tracks.xy[idx, i - per_step]) if len(idx) else np.zeros((0, 2))
             prev_yaw = fr.angles(tracks.yaw[idx, i - per_step]) if len(idx) else np.zeros(0)
             sample.raster = render_raster(boxes, prev_xy, prev_yaw, tracks.reflectivity[idx], pieces, latents.weather, cfg, rng,
                                           common_noise=common_noise)
         if "camera" in sensors:
-            from causalvad.world.cameras import render_cameras
+            from causalvad.world.cameras import render_cameras  # heavy: Pillow, matplotlib
 
             sample.images, sample.intrinsics, sample.cam2ego = render_cameras(sim, fr, i, latents.weather, cfg, rng)
         samples.append(sample.validate(where=f"world split {split!r} scene {scene_name}"))

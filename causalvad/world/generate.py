@@ -14,9 +14,13 @@ import os
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from causalvad.config import ConfigError, to_dict
+from causalvad.data.store import StoreError, StoreWriter
 from causalvad.world.config import SPLITS, TRAIN_SPLITS, WorldConfig, check_split
+from causalvad.world.latents import draw_latents
+from causalvad.world.oracle import decorrelated_latents
 
 GENERATOR = "causalvad.world/1"
 
@@ -31,11 +35,9 @@ def shard_counts(cfg: WorldConfig, split: str) -> list[int]:
 def generate_shard(cfg: WorldConfig, split: str, shard: int, num_samples: int) -> list:
     """The ``num_samples`` DrivingSamples of shard ``shard`` of ``split`` (the oracle world's
     latents for train/val when ``cfg.decorrelated``; see ``causalvad.world.oracle``)."""
-    from causalvad.world.frames import build_frames
-    from causalvad.world.oracle import decorrelated_latents
-    from causalvad.world.latents import draw_latents
-    from causalvad.world.scenario import build_scene
-    from causalvad.world.simulate import SceneFailed, run_scene
+    from causalvad.world.frames import build_frames  # heavy: scipy, shapely
+    from causalvad.world.scenario import build_scene  # heavy: scipy
+    from causalvad.world.simulate import SceneFailed, run_scene  # heavy: scipy, shapely
 
     oracle = bool(cfg.decorrelated) and split in TRAIN_SPLITS  # the suites keep their draws
     draw = decorrelated_latents if oracle else draw_latents
@@ -90,8 +92,6 @@ def generate_world(out_dir, cfg: WorldConfig, splits: list[str] | None = None, p
     Raises ConfigError for an unknown split, a knob out of range or a split with zero samples,
     and StoreError when the folder cannot be written.
     """
-    from causalvad.data.store import StoreError, StoreWriter
-
     cfg.validate()
     if not isinstance(cfg.seed, int) or cfg.seed < 0:
         raise ConfigError(f"world seed is {cfg.seed!r} (--seed / seed=); expected 0 or a positive integer")
@@ -123,8 +123,6 @@ def generate_world(out_dir, cfg: WorldConfig, splits: list[str] | None = None, p
     workers = workers or min(2, os.cpu_count() or 1)
     bar = None
     if progress:
-        from tqdm import tqdm
-
         bar = tqdm(total=total, unit="sample", desc="generate world")
     try:
         if workers <= 1 or len(jobs) <= 1:

@@ -62,8 +62,14 @@ import numpy as np
 
 from causalvad.config import ConfigError
 from causalvad.geometry import FUTURE_STEPS
+from causalvad.world.agents import simulate_agents
 from causalvad.world.config import WorldConfig
+from causalvad.world.expert import simulate_expert
+from causalvad.world.frames import EgoFrame, build_frames
 from causalvad.world.interventions import INTERVENTIONS, JUNCTIONS, Factual, Unplaceable, crosswalk_ahead, lead_index
+from causalvad.world.latents import draw_latents
+from causalvad.world.scenario import build_scene
+from causalvad.world.simulate import SceneFailed, SimulatedScene, cone_positions, run_scene
 
 GENERATOR = "causalvad.world.pairs/1"
 HORIZON_STEPS = 20  # the expert's look-ahead (2 s at 10 Hz) kept after the last future step
@@ -180,8 +186,6 @@ def _anchored_frame(sim, anchor: str, num_frames: int, pcfg: PairsConfig) -> int
 
 
 def _lead_in_range(sim, step: int) -> bool:
-    from causalvad.world.frames import EgoFrame
-
     lead = [r for r, sp in enumerate(sim.tracks.specs) if sp.role == "lead"]
     if not lead:
         return False
@@ -192,10 +196,6 @@ def _lead_in_range(sim, step: int) -> bool:
 def _preview(scene):
     """The whole scene simulated once without repairs: enough to choose the key frame (the cut
     scene's factual arm is checked again)."""
-    from causalvad.world.agents import simulate_agents
-    from causalvad.world.expert import simulate_expert
-    from causalvad.world.simulate import SimulatedScene, cone_positions
-
     tracks = simulate_agents(scene.specs, scene.steps, scene.dt)
     ego = simulate_expert(scene.route, tracks, scene.steps, scene.dt, scene.cruise, scene.v0, scene.s0, cone_positions(scene.specs))
     return SimulatedScene(scene, ego, tracks)
@@ -203,10 +203,6 @@ def _preview(scene):
 
 def _draw_base(rng, cfg: WorldConfig, pcfg: PairsConfig, iv):
     """(base scene, its factual simulation, key frame, key step, redraws) for ``iv``."""
-    from causalvad.world.latents import draw_latents
-    from causalvad.world.scenario import build_scene
-    from causalvad.world.simulate import SceneFailed, run_scene
-
     draw = draw_latents
     if getattr(cfg, "decorrelated", False):
         from causalvad.world.oracle import decorrelated_latents as draw
@@ -275,9 +271,6 @@ def expert_response(fact, inter, step: int) -> float:
 
 def make_pair(cfg: WorldConfig, pcfg: PairsConfig, name: str, shard: int, attempt: int, pair_id: int):
     """-> ([factual, intervened] DrivingSamples, response m, base redraws); raises _Drop(reason)."""
-    from causalvad.world.frames import build_frames
-    from causalvad.world.simulate import SceneFailed, run_scene
-
     iv = INTERVENTIONS[name]
     key = [int(cfg.seed), int(pcfg.seed), zlib.crc32(name.encode()), shard, attempt]
     base, fact, k, step, redraws = _draw_base(np.random.default_rng(np.random.SeedSequence(key + [0])), cfg, pcfg, iv)

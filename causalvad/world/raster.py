@@ -87,7 +87,7 @@ def render_raster(boxes: np.ndarray, prev_xy: np.ndarray, prev_yaw: np.ndarray, 
     cell = min((X_MAX - X_MIN) / W, (Y_MAX - Y_MIN) / H)
     for label, paint, pts in map_pieces:
         if paint == "crossing":
-            from matplotlib.path import Path as MplPath
+            from matplotlib.path import Path as MplPath  # heavy: matplotlib
 
             lo, hi = pts.min(axis=0), pts.max(axis=0)
             r0, r1 = np.searchsorted(ys, lo[1]), np.searchsorted(ys, hi[1])

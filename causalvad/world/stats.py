@@ -48,6 +48,7 @@ from pathlib import Path
 
 import numpy as np
 
+from causalvad.data.store import StoreError, list_splits, open_store
 from causalvad.geometry import DETECTION_CLASSES
 from causalvad.world.config import SPLITS
 
@@ -76,8 +77,6 @@ ROWS = (
 
 
 def _read_split(root: Path, split: str) -> dict:
-    from causalvad.data.store import StoreError, open_store
-
     store = open_store(root, split)
     manifest = store.manifest
     commands, futures, status, contexts, scenes, labels = [], [], [], [], [], []
@@ -182,8 +181,6 @@ def split_stats(data: dict) -> dict:
 
 def world_stats(root) -> dict:
     """{split: statistics} for every split present in the store at ``root`` (in SPLITS order)."""
-    from causalvad.data.store import StoreError, list_splits
-
     root = Path(root)
     present = list_splits(root)
     if not present:
@@ -218,8 +215,6 @@ def compare_world_stats(root_a, root_b) -> dict:
     Returns {"a": {"root": str, "stats": {split: ...}}, "b": {...}, "splits": [shared splits]}.
     Raises StoreError when a root holds no split or the two share none.
     """
-    from causalvad.data.store import StoreError
-
     stats_a, stats_b = world_stats(root_a), world_stats(root_b)
     shared = [split for split in stats_a if split in stats_b]
     if not shared:

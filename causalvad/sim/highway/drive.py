@@ -10,7 +10,7 @@ not have), and ``highway`` (the per-environment summary: collision_rate, arrival
 mean_progress_m, off_road_rate, success_rate, driving_score, route_completion, seeds).
 
 Episode i is highway-env's ``reset(seed=first_episode + i)``: the same for every planner.
-Planners: a run (its last.pt, ``audit.planners.load_planner``), constant-velocity, ego-mlp,
+Planners: a run (its last.pt, ``eval.planners.load_planner``), constant-velocity, ego-mlp,
 always-brake (``sim.planners.make_planner``), and ``expert``: highway-env's own IDM/MOBIL ego
 (``vehicle.install_expert_ego``), the reference.
 """
@@ -20,8 +20,14 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
+from causalvad.sim.drive import round_floats
+from causalvad.sim.driving_score import aggregate
+from causalvad.sim.highway import HIGHWAY_ENV_VERSION
+from causalvad.sim.highway.episode import HighwayEpisode
 from causalvad.sim.highway.scenarios import ABILITIES, scenario
+from causalvad.sim.highway.video import write_episode_video
 
 SIM_PREFIX = "highway:"
 
@@ -37,8 +43,6 @@ def parse_sim(spec: str) -> str:
 
 def summarize(records: list[dict], env_id: str) -> dict:
     """The per-environment numbers of a list of episode records."""
-    from causalvad.sim.highway import HIGHWAY_ENV_VERSION
-
     mean = lambda key: float(np.mean([float(r[key]) for r in records])) if records else None  # noqa: E731
     return {"env": env_id, "highway_env_version": HIGHWAY_ENV_VERSION, "episodes": len(records),
             "seeds": [r["seed"] for r in records], "collision_rate": mean("collision"), "arrival_rate": mean("arrived"),
@@ -62,9 +66,7 @@ def run_highway_drive(world, env_id: str, planner_spec: str, data_dir=None, epis
     """Everything DRIVE.json holds (see the module doc). ``world``: the WorldConfig whose sensor
     model renders the raster (grid, noise, dropout: the planner's training world's);
     ``data_dir``: its store (the ego-MLP trains on its train split)."""
-    from causalvad.sim.drive import round_floats
-    from causalvad.sim.highway.episode import HighwayEpisode
-    from causalvad.sim.planners import make_planner
+    from causalvad.sim.planners import make_planner  # heavy: torch
 
     if episodes < 1:
         raise ValueError(f"--episodes {episodes}: expected at least 1")
@@ -77,24 +79,19 @@ def run_highway_drive(world, env_id: str, planner_spec: str, data_dir=None, epis
     else:
         if perturb and planner_spec == "always-brake":
             raise ValueError("--perturb acts on what a planner reads; always-brake reads no ego status")
-        # A run reads no store here (audit.planners only records the folder); the ego-MLP needs one.
+        # A run reads no store here (eval.planners only records the folder); the ego-MLP needs one.
         store = data_dir if data_dir is not None or planner_spec == "ego-mlp" else "."
         planner, record = make_planner(planner_spec, store, None, perturb=perturb, seed=seed)
     episode = HighwayEpisode(env_id, cfg, expert=expert, replan_hz=replan_hz, weather=weather)
     iterator = range(first_episode, first_episode + episodes)
     if progress:
-        from tqdm import tqdm
-
         iterator = tqdm(iterator, desc=f"drive {planner_spec} in highway-env {env_id}", unit="episode")
     records = []
     for i in iterator:
         rec = drive_episode(episode, planner, seed=i, index=i)
         if video_dir is not None and i - first_episode < video:
-            from causalvad.sim.highway.video import write_episode_video
-
             rec["video"] = str(write_episode_video(episode, Path(video_dir) / f"{rec['name']}.gif"))
         records.append(rec)
-    from causalvad.sim.driving_score import aggregate
 
     return round_floats({
         "planner": str(planner_spec), "planner_record": record, "split": SIM_PREFIX + env_id, "sim": SIM_PREFIX + env_id,
@@ -109,25 +106,3 @@ def format_highway(result: dict) -> str:
     return (f"  highway-env {h['env']}: collision {h['collision_rate']:.2f}  arrival {h['arrival_rate']:.2f}  "
             f"progress {h['mean_progress_m']:.1f} m  off-road {h['off_road_rate']:.2f}  SR {h['success_rate']:.2f}  "
             f"DS {h['driving_score']:.1f}  ({h['episodes']} episodes, seeds {h['seeds'][0]}..{h['seeds'][-1]})")
-
-
-def cmd_drive_highway(args) -> int:
-    """The `drive --sim highway:ENV` branch of ``sim.commands``."""
-    from causalvad.eval.evaluate import parse_perturb
-    from causalvad.sim.drive import format_drive, write_drive_json
-    from causalvad.world.pairs_store import read_world_config
-
-    if not str(args.out).endswith(".json"):
-        raise ValueError(f"--out {args.out}: expected a file name ending in .json")
-    env_id = parse_sim(args.sim)
-    episodes = args.episodes if args.episodes is not None else args.routes
-    video_dir = Path(args.out).parent / (Path(args.out).stem + "_videos") if args.video > 0 else None
-    result = run_highway_drive(read_world_config(args.data), env_id, args.checkpoint, data_dir=args.data, episodes=episodes,
-                               first_episode=args.first_route,
-                               perturb=parse_perturb(args.perturb), replan_hz=args.replan_hz, video=args.video,
-                               video_dir=video_dir, progress=not args.quiet, seed=args.seed)
-    write_drive_json(args.out, result)
-    print(format_drive(result))
-    print(format_highway(result))
-    print(f"wrote {args.out}" + (f" and {min(args.video, episodes)} video(s) in {video_dir}" if video_dir else ""))
-    return 0

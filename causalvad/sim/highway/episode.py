@@ -168,7 +168,7 @@ class HighwayEpisode:
             self.ended = "goal"
 
     def _collision(self, state: EgoState, t: float) -> None:
-        from highway_env.vehicle.objects import Obstacle
+        from highway_env.vehicle.objects import Obstacle  # optional: highway-env, the [highway] extra
 
         others = [o for o in list(self.env.road.vehicles) + list(self.env.road.objects) if o is not self.ego and o.crashed]
         rec = {"time_s": t, "xy": _place(state), "object": "vehicle", "type": None, "at_fault": None}

@@ -58,7 +58,7 @@ def ego_centre_hw(origin_g, yaw: float) -> np.ndarray:
 
 def line_kind(line_type: int):
     """highway-env LineType -> (label, paint), or None when the side is not painted."""
-    from highway_env.road.lane import LineType
+    from highway_env.road.lane import LineType  # optional: highway-env, the [highway] extra
 
     if line_type == LineType.STRIPED:
         return 0, "white"

@@ -35,6 +35,7 @@ from causalvad.geometry import FUTURE_STEPS, HISTORY_STEPS, STEP_S, command_from
 from causalvad.sim.highway.frames import clip_lines, hw_to_global, lane_lines
 from causalvad.world.agents import CLASS, SIZES
 from causalvad.world.frames import EgoFrame, can_bus_vector, in_range
+from causalvad.world.raster import render_raster
 
 NAV_MIN_SPEED = 5.0  # m/s: the navigation future reaches at least 15 m ahead
 SENSOR_STREAM = 7  # SeedSequence stream of the sensor noise (a per-episode constant)
@@ -81,9 +82,7 @@ class HighwayObserver:
 
     def render(self, step: int, dt: float) -> DrivingSample:
         """The sample at sim ``step`` (time ``step * dt``); ``ego_log``'s last entry is the ego now."""
-        from highway_env.vehicle.objects import Obstacle
-
-        from causalvad.world.raster import render_raster
+        from highway_env.vehicle.objects import Obstacle  # optional: highway-env, the [highway] extra
 
         t, x, y, yaw, v, a, w = self.ego_log[-1]
         xy = np.array([x, y])

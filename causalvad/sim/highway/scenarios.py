@@ -73,10 +73,10 @@ _IDM_DEFAULTS: dict = {}
 
 def make_env(env_id: str):
     """The unwrapped highway-env environment of ``env_id`` at 10 Hz (not reset yet)."""
-    import gymnasium as gym
+    import gymnasium as gym  # heavy: gymnasium
 
     import_highway_env()
-    from highway_env.vehicle.behavior import IDMVehicle
+    from highway_env.vehicle.behavior import IDMVehicle  # optional: highway-env, the [highway] extra
 
     if not _IDM_DEFAULTS:
         _IDM_DEFAULTS.update({k: getattr(IDMVehicle, k) for k in ("DISTANCE_WANTED", "COMFORT_ACC_MAX", "COMFORT_ACC_MIN")})
@@ -92,7 +92,7 @@ def make_env(env_id: str):
 
 def reset_env(env, seed: int):
     """A seeded reset with ``IDMVehicle``'s class attributes restored first (see the module doc)."""
-    from highway_env.vehicle.behavior import IDMVehicle
+    from highway_env.vehicle.behavior import IDMVehicle  # optional: highway-env, the [highway] extra
 
     for k, v in _IDM_DEFAULTS.items():
         setattr(IDMVehicle, k, v)

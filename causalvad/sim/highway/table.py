@@ -30,7 +30,13 @@ from pathlib import Path
 
 import numpy as np
 
+from causalvad.atomic import atomic_write_text
+from causalvad.sim.drive import write_drive_json
+from causalvad.sim.highway import HIGHWAY_ENV_VERSION
+from causalvad.sim.highway.drive import run_highway_drive
 from causalvad.sim.highway.scenarios import SCENARIOS
+from causalvad.world.config import WorldConfig
+from causalvad.world.pairs_store import read_world_config
 
 ENVS = tuple(SCENARIOS)
 PERTURBS = (None, {"factor": 0.0}, {"fixed_mps": 100.0})
@@ -58,19 +64,12 @@ def _mean_std(values: list) -> dict:
 def highway_table(planners: dict[str, list[tuple[int, str]]], episodes: int, out: Path, *, data_dir=None,
                   envs: tuple = ENVS, perturbs: tuple = PERTURBS, first_episode: int = 0, progress: bool = False) -> dict:
     """Drive every (row, seed) in every env x perturbation -> the table (see the module doc)."""
-    from causalvad.atomic import atomic_write_text
-    from causalvad.sim.drive import write_drive_json
-    from causalvad.sim.highway.drive import run_highway_drive
-    from causalvad.world.config import WorldConfig
-
     if not planners:
         raise ValueError("highway_table: no planners given; expected {row name: [(seed, spec), ...]}")
     for name, runs in planners.items():
         if not runs or not all(isinstance(r, (tuple, list)) and len(r) == 2 for r in runs):
             raise ValueError(f"highway_table: planners[{name!r}] = {runs!r}; expected a non-empty list of (seed, spec)")
     if data_dir is not None:
-        from causalvad.world.pairs_store import read_world_config
-
         world = read_world_config(data_dir)
     else:
         world = WorldConfig()
@@ -106,8 +105,6 @@ def highway_table(planners: dict[str, list[tuple[int, str]]], episodes: int, out
 def _cached_drive(path: Path, spec, env_id: str, perturb, episodes: int, first_episode: int, world_seed: int) -> dict | None:
     """The DRIVE.json an interrupted table already wrote for this cell, if it was made with these
     settings (planner, environment, perturbation, episode seeds, world, highway-env version)."""
-    from causalvad.sim.highway import HIGHWAY_ENV_VERSION
-
     if not path.is_file():
         return None
     try:

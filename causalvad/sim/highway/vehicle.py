@@ -45,7 +45,7 @@ def hw_steering(steer: float, length: float) -> float:
 
 def make_planned_vehicle_class():
     """``PlannedVehicle`` (defined lazily: highway-env is an optional extra)."""
-    from highway_env.vehicle.kinematics import Vehicle
+    from highway_env.vehicle.kinematics import Vehicle  # optional: highway-env, the [highway] extra
 
     class PlannedVehicle(Vehicle):
         """highway-env's ego driven by our controller on our bicycle (see the module doc).
@@ -123,7 +123,7 @@ def install_planned_ego(env, route_lanes: list):
 
 def install_expert_ego(env, route_lanes: list):
     """Replace the env's ego by highway-env's IDMVehicle (IDM + MOBIL) on the same route."""
-    from highway_env.vehicle.behavior import IDMVehicle
+    from highway_env.vehicle.behavior import IDMVehicle  # optional: highway-env, the [highway] extra
 
     old = env.vehicle
     route = [route_lanes[0]] + [(a, b, None) for a, b, _ in route_lanes[1:]]

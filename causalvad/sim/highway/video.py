@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from causalvad.atomic import atomic_path
 from causalvad.geometry import box_corners
 from causalvad.sim.collisions import ego_corners
 
@@ -17,14 +18,12 @@ PAINT = {"white": "#999999", "curb": "#333333"}
 
 def write_episode_video(episode, path, fps: int = 4) -> Path:
     """The episode ``episode`` has just driven -> ``path`` (.gif or .mp4)."""
-    import matplotlib
+    import matplotlib  # heavy: matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.animation import FFMpegWriter, FuncAnimation, PillowWriter
-    from matplotlib.patches import Polygon
-
-    from causalvad.atomic import atomic_path
+    import matplotlib.pyplot as plt  # heavy: matplotlib
+    from matplotlib.animation import FFMpegWriter, FuncAnimation, PillowWriter  # heavy: matplotlib
+    from matplotlib.patches import Polygon  # heavy: matplotlib
 
     path = Path(path)
     if path.suffix not in (".gif", ".mp4"):

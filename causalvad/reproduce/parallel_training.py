@@ -5,7 +5,7 @@ this 2-core CPU two 1-thread trainings side by side made 1.1-1.3x the samples pe
 2-thread training (benchmarks/README.md), and the demo's VAD and oracle trained together in
 17.6 min where one after the other took about 20.6. So the VAD baselines and the controls of
 every seed (none needs another's output) train together, and the CausalVAD runs train beside
-the scoring of everything else (eval/reproduce.py).
+the scoring of everything else (reproduce/pipeline.py).
 
 This is not distributed training (that is ``torchrun``, engine/distributed.py): each process
 trains a whole, separate run with its own seed, exactly as ``causalvad train`` would, and writes
@@ -19,11 +19,17 @@ every thread.
 from __future__ import annotations
 
 import concurrent.futures
+import json
 import multiprocessing
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+
+from tqdm import tqdm
+
+from causalvad.data.store import StoreError, open_store
+from causalvad.threads import apply_threads
 
 POLL_SECONDS = 2.0
 STOP_SECONDS = 10.0  # terminate, then kill, the workers of a stopped BackgroundTrainings
@@ -42,7 +48,7 @@ class TrainingJob:
 
 def train_stage(cfg, world: Path, run: Path, dictionary: Path | None, progress: bool) -> Path:
     """Train one run unless it is finished (``summary.json``); resume it from ``last.pt`` if interrupted."""
-    from causalvad.engine.train import train
+    from causalvad.engine.train import train  # heavy: torch
 
     run = Path(run)
     if (run / "summary.json").exists():
@@ -134,8 +140,6 @@ class BackgroundTrainings:
 
 
 def _train_in_worker(job: TrainingJob, threads: int) -> str:
-    from causalvad.threads import apply_threads
-
     apply_threads(threads)  # before any torch work in this fresh (spawned) process
     return str(train_stage(job.cfg, job.world, job.run, job.dictionary, progress=False))
 
@@ -150,8 +154,6 @@ class _Bars:
     from the last step its log.jsonl records (the workers themselves print no bar)."""
 
     def __init__(self, jobs: list[TrainingJob], enabled: bool):
-        from tqdm import tqdm
-
         self.jobs = jobs
         self.bars = {job.run: tqdm(total=_planned_steps(job), desc=job.label, position=i, disable=not enabled,
                                    dynamic_ncols=True, leave=True) for i, job in enumerate(jobs)}
@@ -175,8 +177,7 @@ class _Bars:
 
 def _planned_steps(job: TrainingJob) -> int | None:
     """The steps ``causalvad train`` will run for ``job`` (None if its store cannot be read yet)."""
-    from causalvad.data.store import StoreError, open_store
-    from causalvad.engine.train import planned_steps
+    from causalvad.engine.train import planned_steps  # heavy: torch
 
     try:
         return planned_steps(job.cfg.train, open_store(job.world, "train", verify=False))
@@ -186,8 +187,6 @@ def _planned_steps(job: TrainingJob) -> int | None:
 
 def _logged_step(log_path: Path) -> int:
     """The last step a run's log.jsonl records (0 before its first record)."""
-    import json
-
     try:
         lines = log_path.read_text().splitlines()
     except OSError:

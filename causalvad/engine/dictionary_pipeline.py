@@ -6,18 +6,17 @@ import shutil
 from pathlib import Path
 
 from causalvad.config import apply_overrides
+from causalvad.data.dataset import sequential_batches
+from causalvad.data.store import open_store
+from causalvad.engine.inference import load_trained
+from causalvad.hashing import sha256_of_file
+from causalvad.scis.build import build_dictionary
 
 
 def build_dictionary_from_checkpoint(checkpoint, data_dir, out, overrides=(), batch_size: int = 8, progress: bool = True):
     """One forward pass of the baseline at ``checkpoint`` over ``data_dir``'s train split, then
     clustering per query type (``scis.*`` overrides choose k, algorithm, seed, collection);
     writes ``out`` and returns the ``ConfounderDictionary``."""
-    from causalvad.data.dataset import sequential_batches
-    from causalvad.data.store import open_store
-    from causalvad.engine.inference import load_trained
-    from causalvad.hashing import sha256_of_file
-    from causalvad.scis.build import build_dictionary
-
     model, cfg, state = load_trained(checkpoint)
     if cfg.scis.mode != "none":
         raise ValueError(f"checkpoint {state['path']} was trained with scis.mode={cfg.scis.mode}; "

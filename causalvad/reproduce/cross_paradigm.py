@@ -31,13 +31,16 @@ models too, as to every model; ``plan_stages`` and ``scis.mode`` are set by the 
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 from causalvad.atomic import atomic_write_text
-from causalvad.config import PRESETS, ConfigError, apply_overrides, run_preset
-from causalvad.eval.controls import stage_log
-from causalvad.eval.parallel_training import TrainingJob
-from causalvad.eval.seed_stats import HORIZONS, mean_std, planning_cell, split_std
+from causalvad.audit.run import AuditConfig, run_audit, save_audit
+from causalvad.config import ConfigError, apply_overrides
+from causalvad.engine.run_config import PRESETS, run_preset
+from causalvad.reproduce.controls import stage_log
+from causalvad.reproduce.parallel_training import TrainingJob
+from causalvad.reproduce.seed_stats import HORIZONS, mean_std, planning_cell, split_std
 
 ROWS = ("VAD", "VAD + SCIS", "SparseDrive", "SparseDrive + SCIS", "SparseDrive-I", "SparseDrive-I + SCIS")
 VAD_METHODS = {"VAD": "VAD", "VAD + SCIS": "CausalVAD"}  # row -> reproduce's method (its runs, metrics, audits)
@@ -100,10 +103,6 @@ def train_sparse_family(preset: str, overrides, world: Path, out: Path, seeds: i
 def event_audits(out: Path, world: Path, runs: dict[str, list[tuple[int, Path]]], progress: bool) -> dict[str, list[Path]]:
     """{method: [AUDIT.json per seed]}: ``run_audit`` of each run's final checkpoint on val (events
     only: no pairs, reliance skipped), cached in OUT/audit/events/{method}-s{seed}.json."""
-    import time
-
-    from causalvad.audit.run import AuditConfig, run_audit, save_audit
-
     audits: dict = {}
     for method, items in runs.items():
         for seed, run in items:

@@ -22,7 +22,11 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+from causalvad.audit.run import AuditConfig, run_audit, save_audit
 from causalvad.config import apply_overrides
+from causalvad.data.store import StoreError, open_store
+from causalvad.reproduce.parallel_training import TrainingJob
+from causalvad.world.generate import generate_world
 
 ORACLE = "Oracle"
 HEURISTICS = {  # name in the tables -> (run folder prefix, the one config value that differs from VAD)
@@ -35,9 +39,7 @@ SEEDLESS = ("ConstantVelocity", "Expert")  # deterministic planners: one audit s
 
 def oracle_world_stage(world: Path, path: Path, progress: bool) -> Path:
     """OUT/oracle_world: the default world's own config, decorrelated, train and val only."""
-    from causalvad.data.store import StoreError, open_store
-    from causalvad.world.generate import generate_world
-    from causalvad.world.pairs_store import read_world_config
+    from causalvad.world.pairs_store import read_world_config  # heavy: scipy, shapely
 
     try:
         for split in ("train", "val"):
@@ -52,8 +54,8 @@ def oracle_world_stage(world: Path, path: Path, progress: bool) -> Path:
 
 def pairs_stage(world: Path, path: Path, preset: str, progress: bool) -> Path:
     """OUT/pairs: the paired interventions of the default world (resumes by shard)."""
-    from causalvad.world.pairs import pairs_preset
-    from causalvad.world.pairs_store import generate_pairs
+    from causalvad.world.pairs import pairs_preset  # heavy: scipy, shapely
+    from causalvad.world.pairs_store import generate_pairs  # heavy: scipy, shapely
 
     if (path / "pairs.json").exists():
         return path
@@ -63,8 +65,6 @@ def pairs_stage(world: Path, path: Path, preset: str, progress: bool) -> Path:
 
 def control_jobs(base_cfg, world: Path, oracle_world: Path, out: Path, seeds: int, full: bool) -> dict:
     """{method: [(seed, TrainingJob)]}: the oracle for every seed, the heuristics with --full."""
-    from causalvad.eval.parallel_training import TrainingJob
-
     def job(prefix: str, seed: int, on: Path, extra: tuple = ()) -> tuple[int, TrainingJob]:
         cfg = apply_overrides(base_cfg, [f"train.seed={seed}", "scis.mode=none", *extra])
         return seed, TrainingJob(f"{prefix}-s{seed}", cfg, on, out / "runs" / f"{prefix}-s{seed}")
@@ -78,8 +78,6 @@ def control_jobs(base_cfg, world: Path, oracle_world: Path, out: Path, seeds: in
 
 def audit_stage(out: Path, world: Path, pairs: Path, runs: dict, seeds: int, progress: bool) -> dict:
     """{method: [AUDIT.json path per seed]} for every trained run and every reference planner."""
-    from causalvad.audit.run import AuditConfig, run_audit, save_audit
-
     planners = {m: [(s, str(Path(run) / "last.pt")) for s, run in srcs] for m, srcs in runs.items()}
     for name, spec in REFERENCE_PLANNERS.items():
         planners[name] = [(s, spec) for s in range(1 if name in SEEDLESS else seeds)]

@@ -21,7 +21,10 @@ from pathlib import Path
 import numpy as np
 
 from causalvad.data.store import frame_count
-from causalvad.eval.evaluate import BASELINES
+from causalvad.engine.checkpoint import check_scorable, describe_checkpoint
+from causalvad.engine.inference import load_trained
+from causalvad.eval.evaluate import BASELINES, baseline_predictions, model_predictions
+from causalvad.hashing import sha256_of_file
 
 EXPERT = "expert"
 PLANNER_NAMES = BASELINES + (EXPERT,)
@@ -41,8 +44,6 @@ class Planner:
         return self.kind == "model"
 
     def predict(self, store, limit: int = 0, perturb: dict | None = None, progress: bool = False) -> dict:
-        from causalvad.eval.evaluate import baseline_predictions, model_predictions
-
         if self.kind == "model":
             return model_predictions(self.model, store, limit=limit, perturb=perturb, progress=progress)
         if self.kind == "baseline":
@@ -74,10 +75,6 @@ def resolve_run_checkpoint(spec) -> Path:
 
 def load_planner(spec: str, data_dir, device: str = "cpu", seed: int = 0) -> Planner:
     """The planner ``spec`` names (see the module doc)."""
-    from causalvad.engine.checkpoint import check_scorable, describe_checkpoint
-    from causalvad.engine.inference import load_trained
-    from causalvad.hashing import sha256_of_file
-
     spec = str(spec)
     if spec in BASELINES:
         return Planner(spec, "baseline", Path(data_dir), record={"baseline": spec, "seed": seed}, seed=seed)

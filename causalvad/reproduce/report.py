@@ -8,6 +8,9 @@ from pathlib import Path
 import numpy as np
 
 from causalvad.atomic import atomic_write_text
+from causalvad.data.store import open_store
+from causalvad.reproduce.audit_report import audit_lines
+from causalvad.reproduce.closed_loop_tables import closed_loop_lines
 
 HORIZONS = ("1s", "2s", "3s", "avg")
 
@@ -101,8 +104,6 @@ def write_report(out: Path, tables: dict, stds: dict, meta: dict, figures: dict)
         if key in tables:
             lines += ["", f"## {title} (split: val)", "", *_planning_rows(tables[key], stds[key], seeds)]
     if "closed_loop" in tables:
-        from causalvad.eval.closed_loop_tables import closed_loop_lines
-
         lines += ["", *closed_loop_lines(tables["closed_loop"])]
     highway = tables.get("highway") or {}
     if "markdown" in highway:
@@ -110,7 +111,6 @@ def write_report(out: Path, tables: dict, stds: dict, meta: dict, figures: dict)
                   highway["markdown"]]
     elif "skipped" in highway:
         lines += ["", f"## Zero-shot in highway-env: not run ({highway['skipped']})"]
-    from causalvad.eval.audit_report import audit_lines
 
     lines += ["", *audit_lines(tables)]
     if figures:
@@ -124,11 +124,10 @@ def write_report(out: Path, tables: dict, stds: dict, meta: dict, figures: dict)
 
 def write_figures(out: Path, world: Path, runs: dict, progress: bool = True) -> dict:
     """Plans on counterfactual scenes, ego-query attention, t-SNE of ego queries, training curves."""
-    from causalvad.data.store import open_store
-    from causalvad.eval.evaluate import align
-    from causalvad.viz.curves import plot_robustness, plot_training_curves
-    from causalvad.viz.figures import plot_attention, plot_plans
-    from causalvad.viz.tsne import plot_tsne
+    from causalvad.eval.evaluate import align  # heavy: torch
+    from causalvad.viz.curves import plot_robustness, plot_training_curves  # heavy: Pillow, matplotlib
+    from causalvad.viz.figures import plot_attention, plot_plans  # heavy: Pillow, matplotlib
+    from causalvad.viz.tsne import plot_tsne  # heavy: Pillow, matplotlib
 
     figdir = out / "figures"
     made = {}

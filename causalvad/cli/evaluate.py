@@ -1,13 +1,28 @@
-"""Argument parsing for `causalvad evaluate` and `causalvad reproduce`."""
+"""`causalvad predict | evaluate`: a planner's predictions on a split, and their open-loop scores."""
 
 from __future__ import annotations
 
 import json
+import sys
+
+from causalvad.atomic import atomic_write_text
+from causalvad.cli.common import add_command
+from causalvad.data.store import open_store
 
 
-def add_eval_commands(sub) -> None:
-    p = sub.add_parser(
-        "evaluate", help="score a planner on a split: planning L2 / collision, perception, motion",
+def register(sub) -> None:
+    p = add_command(sub, "predict", _cmd_predict, torch=True,
+                    help="run a trained planner over a split and write its predictions (.npz)")
+    p.add_argument("--checkpoint", required=True, help="run folder (its final last.pt) or a .pt file (e.g. RUN/selected.pt)")
+    p.add_argument("--data", required=True)
+    p.add_argument("--split", default="val")
+    p.add_argument("--out", required=True, help="predictions .npz (arrays documented in the README)")
+    p.add_argument("--batch-size", type=int, default=8)
+    p.add_argument("--limit", type=int, default=0, help="first N samples only (0 = all)")
+    p.add_argument("--quiet", action="store_true")
+
+    p = add_command(
+        sub, "evaluate", _cmd_evaluate, torch=True, help="score a planner on a split: planning L2 / collision, perception, motion",
         description="Score a trained run, a baseline (constant-velocity, ego-mlp) or a predictions file "
                     "(arrays token (N,) and plan (N,6,2)). Writes METRICS.json with planning.L2.{1s,2s,3s,avg}, "
                     "planning.collision.{...} (%), protocol, num_frames, and detection / map / motion blocks for a run, "
@@ -36,35 +51,24 @@ def add_eval_commands(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the context noise and of the ego-mlp baseline")
     p.add_argument("--out", default=None, help="METRICS.json (default: print only)")
     p.add_argument("--quiet", action="store_true")
-    p.set_defaults(handler=_cmd_evaluate)
 
-    p = sub.add_parser(
-        "reproduce", help="the main job: world -> VAD -> dictionary -> CausalVAD -> every table, as DIR/report.md",
-        description="Generate the world (or reuse it), train the VAD baseline, build the confounder dictionary, "
-                    "train CausalVAD from scratch, evaluate both and the baselines, and write DIR/report.md, "
-                    "DIR/tables.json and DIR/figures/. Resumes: a finished stage is not redone.",
-    )
-    p.add_argument("--preset", choices=("smoke", "nano"), default="nano")
-    p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--seeds", type=int, default=1, help="train N seeds of each model and report mean +- std")
-    p.add_argument("--full", action="store_true", help="also the ablations (PDM/IDM, dictionary sizes, clustering algorithms, which queries the dictionary clusters), "
-                                                       "the heuristic de-confounders and the closed loop at 100 routes")
-    p.add_argument("--closed-loop", action="store_true", help="also the closed-loop and zero-shot tables (20 routes; --full: 100); "
-                                                         "every planner but CausalVAD is driven while CausalVAD trains (make demo sets it)")
-    p.add_argument("--data", default=None, help="reuse this world store instead of generating OUT/world")
-    p.add_argument("--jobs", type=int, default=None, metavar="N",
-                   help="trainings that need only a world (every seed's VAD and oracle) run up to N at once, the "
-                        "--threads split between them; then CausalVAD trains beside the scoring of every other planner "
-                        "(default: --threads, so one thread each on a 2-core machine, where two 1-thread trainings make "
-                        "1.1-1.3x the samples/s of one 2-thread training); 1: one thing at a time")
-    p.add_argument("--quiet", action="store_true")
-    p.add_argument("overrides", nargs="*", help="run config overrides applied to every model, e.g. train.epochs=2")
-    p.set_defaults(handler=_cmd_reproduce)
+
+def _cmd_predict(args) -> int:
+    from causalvad.engine.checkpoint import check_scorable, describe_checkpoint  # heavy: torch
+    from causalvad.engine.inference import load_trained, predict, save_predictions  # heavy: torch
+
+    model, _, state = load_trained(args.checkpoint)
+    check_scorable(state, args.split, "predict")  # its predictions would be scored on the split it was chosen on
+    scored = describe_checkpoint(state)
+    print(f"predicting with {scored['file']} ({scored['chosen']}, step {scored['step']})", file=sys.stderr)
+    preds = predict(model, open_store(args.data, args.split), batch_size=args.batch_size, limit=args.limit, progress=not args.quiet)
+    save_predictions(args.out, preds)
+    print(f"wrote {len(preds['token'])} predictions to {args.out}")
+    return 0
 
 
 def _cmd_evaluate(args) -> int:
-    from causalvad.atomic import atomic_write_text
-    from causalvad.eval.evaluate import evaluate
+    from causalvad.eval.evaluate import evaluate  # heavy: torch
 
     result = evaluate(args.data, args.split, checkpoint=args.checkpoint, predictions_path=args.predictions,
                       protocol=args.protocol, collision=args.collision, perturb=args.perturb,
@@ -89,17 +93,4 @@ def _cmd_evaluate(args) -> int:
             print(f"  {key}={name:<12} L2 avg {metrics['L2']['avg']:.3f} m, collision avg {metrics['collision']['avg']:.2f} % ({metrics['num_frames']} frames)")
     if args.out:
         print(f"wrote {args.out}")
-    return 0
-
-
-def _cmd_reproduce(args) -> int:
-    import torch
-
-    from causalvad.eval.reproduce import reproduce
-
-    if args.jobs is not None and args.jobs < 1:
-        raise SystemExit(f"--jobs is {args.jobs}; expected a positive integer (trainings at once)")
-    report = reproduce(args.preset, args.out, seeds=args.seeds, full=args.full, closed_loop=args.closed_loop, data_dir=args.data,
-                       overrides=args.overrides, progress=not args.quiet, jobs=args.jobs or torch.get_num_threads())
-    print(f"wrote {report}")
     return 0

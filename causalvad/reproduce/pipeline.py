@@ -8,12 +8,12 @@ Stages (each skipped when its output is already complete, so an interrupted run 
   causalvad    OUT/runs/causalvad-s{seed}: VAD + PDM + IDM trained from scratch, same loss
   evaluate     OUT/metrics/{method}-s{seed}/{split}[__{condition}].json for every table cell
   cross        (--full) SparseDrive and SparseDrive-I, each without and with SCIS, beside VAD and
-               CausalVAD: OUT/cross_paradigm.md and .json (causalvad/eval/cross_paradigm.py)
+               CausalVAD: OUT/cross_paradigm.md and .json (reproduce/cross_paradigm.py)
   report       OUT/report.md, OUT/tables.json, OUT/figures/*.png
 
-The audit's stages (oracle world, oracle runs, pairs, audits) are in eval/controls.py. With
+The audit's stages (oracle world, oracle runs, pairs, audits) are in reproduce/controls.py. With
 ``jobs`` > 1 every seed's VAD and controls train side by side, and CausalVAD trains in a worker
-process while this one scores everything that needs no CausalVAD run (eval/parallel_training.py);
+process while this one scores everything that needs no CausalVAD run (reproduce/parallel_training.py);
 ``--full``'s ablation models, SparseDrive baselines and SparseDrive + SCIS models each train side by side.
 """
 
@@ -27,13 +27,41 @@ from pathlib import Path
 import torch
 
 from causalvad.atomic import atomic_write_text
-from causalvad.config import apply_overrides, run_preset
-from causalvad.eval.controls import stage_log as _log
-from causalvad.eval.cross_paradigm import SPARSE_I_STAGES, VAD_METHODS, cross_paradigm_stage
-from causalvad.eval.parallel_training import BackgroundTrainings, TrainingJob, train_side_by_side, unfinished, worker_layout
-from causalvad.eval.seed_stats import mean_std as _mean_std
-from causalvad.eval.seed_stats import planning_cell as _planning_cell
-from causalvad.eval.seed_stats import split_std as _split_std
+from causalvad.audit.compare import compare_audits
+from causalvad.config import apply_overrides
+from causalvad.data.store import StoreError, open_store
+from causalvad.engine.checkpoint import check_scorable, describe_checkpoint, load_checkpoint
+from causalvad.engine.dictionary_pipeline import build_dictionary_from_checkpoint
+from causalvad.engine.inference import load_trained
+from causalvad.engine.inference import save_predictions as save
+from causalvad.engine.run_config import run_preset
+from causalvad.eval.evaluate import (
+    align,
+    baseline_predictions,
+    model_predictions,
+    parse_context_noise,
+    parse_perturb,
+    score,
+)
+from causalvad.eval.verdicts import claim_verdicts, testbed_bites
+from causalvad.reproduce import controls
+from causalvad.reproduce.closed_loop_tables import closed_loop_tables
+from causalvad.reproduce.controls import stage_log as _log
+from causalvad.reproduce.cross_paradigm import SPARSE_I_STAGES, VAD_METHODS, cross_paradigm_stage
+from causalvad.reproduce.parallel_training import (
+    BackgroundTrainings,
+    TrainingJob,
+    train_side_by_side,
+    unfinished,
+    worker_layout,
+)
+from causalvad.reproduce.report import write_figures, write_report
+from causalvad.reproduce.seed_stats import mean_std as _mean_std
+from causalvad.reproduce.seed_stats import planning_cell as _planning_cell
+from causalvad.reproduce.seed_stats import split_std as _split_std
+from causalvad.world.config import world_preset
+from causalvad.world.generate import generate_world
+from causalvad.world.stats import compare_world_stats
 
 COUNTERFACTUAL_SPLITS = ("cf_empty_intersection", "cf_midblock_brake", "cf_jaywalk", "cf_cones_alone", "cf_cut_in")
 EGO_VELOCITY = {"x0.0": "ego_velocity=0.0", "x0.5": "ego_velocity=0.5", "x1.5": "ego_velocity=1.5", "100 m/s": "ego_velocity=100mps"}
@@ -49,8 +77,6 @@ CLOSED_LOOP_ROUTES = {"smoke": {False: 2, True: 3}, "nano": {False: 20, True: 10
 
 
 def _world_ready(world: Path) -> bool:
-    from causalvad.data.store import StoreError, open_store
-
     try:
         for split in ("train", "val", *COUNTERFACTUAL_SPLITS):
             open_store(world, split, verify=False)
@@ -73,8 +99,6 @@ def dictionary_path(out: Path, cfg) -> Path:
 
 
 def _dictionary_stage(baseline_run: Path, world: Path, path: Path, cfg, progress: bool) -> Path:
-    from causalvad.scis.pipeline import build_dictionary_from_checkpoint
-
     if path.exists():
         return path
     overrides = [f"scis.k=[{','.join(map(str, cfg.scis.k))}]", f"scis.algorithm={cfg.scis.algorithm}", f"scis.seed={cfg.scis.seed}"]
@@ -92,9 +116,6 @@ class _Evaluator:
         self.configs: dict = {}
 
     def _model(self, run: Path):
-        from causalvad.engine.checkpoint import describe_checkpoint
-        from causalvad.engine.inference import load_trained
-
         if run not in self.models:
             model, cfg, state = load_trained(final_checkpoint(run))
             self.models[run], self.states[run], self.configs[run] = model, state, cfg
@@ -104,24 +125,11 @@ class _Evaluator:
 
     def checkpoint_record(self, run: Path, split: str) -> dict:
         """The checkpoint scored for ``run`` (refused if it was selected on ``split``)."""
-        from causalvad.engine.checkpoint import check_scorable, describe_checkpoint
-
         self._model(run)
         check_scorable(self.states[run], split, "reproduce")
         return describe_checkpoint(self.states[run])
 
     def metrics(self, method: str, seed: int, source, split: str, perturb=None, noise=None, save_predictions=False) -> dict:
-        from causalvad.data.store import open_store
-        from causalvad.engine.inference import save_predictions as save
-        from causalvad.eval.evaluate import (
-            align,
-            baseline_predictions,
-            model_predictions,
-            parse_context_noise,
-            parse_perturb,
-            score,
-        )
-
         condition = perturb or noise
         name = split + (f"__{condition.replace('=', '-')}" if condition else "")
         path = self.out / "metrics" / f"{method}-s{seed}" / f"{name}.json"
@@ -225,12 +233,9 @@ def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=Non
               closed_loop: bool = False, sparse_i_stages: int = SPARSE_I_STAGES, jobs: int = 1) -> Path:
     """``sparse_i_stages``: the planning stages of the cross-paradigm table's SparseDrive-I rows (``--full`` only).
     ``jobs``: trainings that need nothing but a world (every seed's VAD and controls) run at most
-    this many at once, torch's threads split between them (eval/parallel_training.py); then the
+    this many at once, torch's threads split between them (reproduce/parallel_training.py); then the
     CausalVAD runs train in worker processes while this one scores everything else on the
     threads left. 1: one training at a time with every thread, then the scoring."""
-    from causalvad.world.config import world_preset
-    from causalvad.world.generate import generate_world
-
     if seeds < 1:
         raise ValueError(f"--seeds must be at least 1, got {seeds}")
     out = Path(out)
@@ -253,7 +258,6 @@ def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=Non
     # The audit's controls: the oracle (VAD on the decorrelated world) for every seed, the
     # heuristic de-confounders with --full; all scored on the default world like VAD. They and
     # the VAD baselines need nothing but their worlds, so they train side by side.
-    from causalvad.eval import controls
 
     _log("the oracle world (the default world's marginals, decorrelated)", progress)
     oracle_world = controls.oracle_world_stage(world, out / "oracle_world", progress)
@@ -274,7 +278,6 @@ def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=Non
     routes = CLOSED_LOOP_ROUTES[preset][full]
 
     def closed_loop_stage(planners: dict, paired: bool = True) -> dict:  # cached per (planner, seed) in OUT/drive/
-        from causalvad.eval.closed_loop_tables import closed_loop_tables
 
         return closed_loop_tables(out, world, planners, routes=routes, seeds=seeds, progress=progress,
                                   reference="VAD" if paired else None)
@@ -320,10 +323,9 @@ def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=Non
             "wall_seconds": time.perf_counter() - started, "full": full, "closed_loop": closed_loop or full,
             "checkpoint": "last.pt (final)", "checkpoints": _scored_checkpoints(out, {**runs, **control, **cross_runs})}
     atomic_write_text(out / "tables.json", json.dumps({**means, **extra, "std": stds, "meta": meta}, indent=1))
-    from causalvad.eval.report import write_figures, write_report
 
     figures = write_figures(out, world, runs, progress=progress)
-    from causalvad.audit.figure import audit_figure
+    from causalvad.audit.figure import audit_figure  # heavy: Pillow, matplotlib
 
     figures["Causal audit: each planner against VAD, per cause (95 % intervals)"] = audit_figure(extra["audit"], out / "figures" / "audit.png")
     report = write_report(out, {**means, **extra}, stds, meta, figures)
@@ -334,8 +336,6 @@ def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=Non
 def _scored_checkpoints(out: Path, runs: dict) -> dict:
     """{method: [{seed, file, chosen, step, ...}]}: the checkpoint of every trained run the tables
     and the audit score (each its final last.pt)."""
-    from causalvad.engine.checkpoint import describe_checkpoint, load_checkpoint
-
     result = {}
     for method, srcs in runs.items():
         for seed, run in srcs:
@@ -351,11 +351,6 @@ def _scored_checkpoints(out: Path, runs: dict) -> dict:
 def _audit_tables(out: Path, world: Path, oracle_world: Path, preset: str, runs: dict, seeds: int, progress: bool) -> dict:
     """tables.json's audit blocks: the comparison against VAD, whether the testbed bites, the
     verdict on each paper claim, and both worlds' statistics side by side."""
-    from causalvad.audit.compare import compare_audits
-    from causalvad.eval import controls
-    from causalvad.eval.verdicts import claim_verdicts, testbed_bites
-    from causalvad.world.stats import compare_world_stats
-
     pairs = controls.pairs_stage(world, out / "pairs", preset, progress)
     audits = controls.audit_stage(out, world, pairs, runs, seeds, progress)
     comparison = compare_audits(audits, reference="VAD")
@@ -369,7 +364,7 @@ def _highway_stage(out: Path, world: Path, preset: str, specs: dict, progress: b
     if path.exists():
         return json.loads(path.read_text())
     try:
-        from causalvad.sim.highway.table import highway_table
+        from causalvad.sim.highway.table import highway_table  # heavy: scipy, shapely
     except ImportError as e:
         return {"skipped": f"highway-env is not installed (the [highway] extra): {e}"}
     episodes, envs = HIGHWAY_EPISODES[preset]
@@ -387,7 +382,7 @@ def _upstream_cell(results: list[dict]) -> dict:
 
 
 def _cost_table(cfg, evaluator: _Evaluator, runs: dict) -> dict:
-    from causalvad.engine.profile import dummy_inputs, latency_ms, parameter_counter
+    from causalvad.engine.profile import dummy_inputs, latency_ms, parameter_counter  # heavy: scipy
 
     cost = {}
     inputs = dummy_inputs(cfg)

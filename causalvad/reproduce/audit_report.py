@@ -5,6 +5,7 @@ both worlds' statistics side by side. Reads only tables.json's ``audit``, ``test
 from __future__ import annotations
 
 from causalvad.eval.verdicts import CAUSAL, SPURIOUS, SUITES
+from causalvad.world.stats import format_world_stats_compare
 
 RELIANCE = (("agents_swap", "agents swapped"), ("agents_zero", "agents zeroed"), ("map_swap", "map swapped"),
             ("map_zero", "map zeroed"), ("ego_velocity_zero", "ego velocity x0"))
@@ -112,8 +113,6 @@ def audit_lines(tables: dict) -> list[str]:
         lines.append("")
     compared = tables.get("world_compare")
     if compared:
-        from causalvad.world.stats import format_world_stats_compare
-
         lines += ["## The default world beside the oracle world (`causalvad world-stats A --compare B`)", "",
                   "The marginals match and the confounding correlations are gone:", "", "```",
                   format_world_stats_compare(compared), "```", ""]

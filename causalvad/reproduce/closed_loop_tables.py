@@ -35,6 +35,8 @@ from pathlib import Path
 import numpy as np
 
 from causalvad.atomic import atomic_write_text
+from causalvad.eval.verdicts import CLOSED_LOOP_CLAIMS, claim_verdicts
+from causalvad.sim.compare import as_comparison, compare_loaded, difference_text
 
 SHIFT = {"ego_inertia": 0.0, "straight_bias": 0.0, "intersection_decel": 0.0, "co_occurrence": 0.0, "map_inertia": 0.0,
          "raster_noise": 0.06, "raster_dropout": 0.05}
@@ -68,13 +70,13 @@ def drive_planner(world_dir: Path, spec: str, seed: int, routes: int, inertia_ro
                   batch: int = 8, progress: bool = False, cache_dir=None) -> dict:
     """Everything one cached file holds (see the module doc) for ``spec`` at ``seed``;
     ``cache_dir``: where ego-mlp caches its weights if the world store is read-only."""
-    from causalvad.sim.drive import round_floats, run_drive
-    from causalvad.sim.inertia import run_inertia
-    from causalvad.sim.pdms import aggregate_pdms
-    from causalvad.sim.planners import make_planner
-    from causalvad.sim.routes import draw_route
-    from causalvad.sim.vector import pdms_many
-    from causalvad.world.pairs_store import read_world_config
+    from causalvad.sim.drive import round_floats, run_drive  # heavy: scipy, shapely
+    from causalvad.sim.inertia import run_inertia  # heavy: scipy, shapely
+    from causalvad.sim.pdms import aggregate_pdms  # heavy: scipy, shapely
+    from causalvad.sim.planners import make_planner  # heavy: scipy, shapely, torch
+    from causalvad.sim.routes import draw_route  # heavy: scipy, shapely
+    from causalvad.sim.vector import pdms_many  # heavy: scipy, shapely, torch
+    from causalvad.world.pairs_store import read_world_config  # heavy: scipy, shapely
 
     world = read_world_config(world_dir)
     planner, record = make_planner(spec, world_dir, None, seed=seed, cache_dir=cache_dir)
@@ -131,7 +133,7 @@ def _cell(values: list) -> dict:
 
 def closed_loop_row(results: list[dict]) -> dict:
     """Cells of the closed-loop table from one planner's cached results (one per seed)."""
-    from causalvad.sim.routes import ABILITIES
+    from causalvad.sim.routes import ABILITIES  # heavy: scipy, shapely
 
     row = {k: _cell([r["closed_loop"]["pdms"].get(k) for r in results]) for k in PDMS_KEYS}
     row.update({k: _cell([r["closed_loop"]["driving"][k] for r in results]) for k in DRIVING_KEYS})
@@ -174,9 +176,6 @@ def closed_loop_tables(out: Path, world: Path, planners: dict[str, list[tuple[in
                       for label in PERTURBATIONS if any(label in r["zero_shot"] for r in results)}
     tables = {"closed_loop": closed, "zero_shot": zero}
     if reference in files:
-        from causalvad.eval.verdicts import CLOSED_LOOP_CLAIMS, claim_verdicts
-        from causalvad.sim.compare import as_comparison, compare_loaded
-
         tables["paired"] = compare_loaded(files, reference=reference)
         if claims_of in files:
             tables["verdicts"] = claim_verdicts(as_comparison(tables["paired"]), planner=claims_of, claims=CLOSED_LOOP_CLAIMS)
@@ -196,7 +195,7 @@ def _f(cell: dict, digits: int, scale: float = 1.0) -> str:
 
 def closed_loop_lines(tables: dict) -> list[str]:
     """Markdown for the report: the closed-loop table, the abilities and inertia test, the zero-shot table."""
-    from causalvad.sim.routes import ABILITIES
+    from causalvad.sim.routes import ABILITIES  # heavy: scipy, shapely
 
     meta = tables["meta"]
     shift = ", ".join(f"{k}={v}" for k, v in meta["shift"].items())
@@ -238,8 +237,6 @@ PAIRED_COLUMNS = (("driving_score", "Δ DS", 1.0, 1), ("route_completion", "Δ R
 
 def paired_lines(paired: dict, verdicts: list[dict]) -> list[str]:
     """Markdown: every planner's difference to the reference over the same routes, then the verdicts."""
-    from causalvad.sim.compare import difference_text
-
     ref = paired["reference"]
     one_seed = [name for name, planner in paired["planners"].items() if planner["seeds"] == 1]
     caveat = f" {', '.join(one_seed)}: one seed, so their intervals hold the routes' noise only." if one_seed else ""

@@ -1,6 +1,17 @@
-"""`causalvad drive` (the world's closed loop, or highway-env with --sim) and `causalvad drive-compare`: argument parsing."""
+"""`causalvad drive | drive-compare`: closed-loop driving in the world (or zero-shot in
+highway-env with --sim) -> DRIVE.json, and planners compared on the same routes."""
 
 from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from causalvad.atomic import atomic_write_text
+from causalvad.cli.common import add_command, parse_planners
+from causalvad.eval.verdicts import claim_verdicts, closed_loop_claims, verdict_lines
+from causalvad.sim import compare
+from causalvad.sim.compare import as_comparison, compare_drives, format_drive_comparison
 
 DRIVE_DESCRIPTION = (
     "Drive a planner closed loop over a split's routes in the Causal Driving World (scenes drawn from the split's SCM, "
@@ -12,8 +23,8 @@ DRIVE_DESCRIPTION = (
 )
 
 
-def add_sim_commands(sub) -> None:
-    p = sub.add_parser("drive", help="closed-loop driving: driving score / success rate and PDMS -> DRIVE.json",
+def register(sub) -> None:
+    p = add_command(sub, "drive", _cmd_drive, torch=True, help="closed-loop driving: driving score / success rate and PDMS -> DRIVE.json",
                        description=DRIVE_DESCRIPTION)
     p.add_argument("--checkpoint", required=True,
                    help="run folder (its last.pt) or .pt file, or constant-velocity | ego-mlp | expert | always-brake")
@@ -44,12 +55,9 @@ def add_sim_commands(sub) -> None:
                         "more pays where a forward is cheap per sample, e.g. a GPU); recorded in DRIVE.json")
     p.add_argument("--out", required=True, help="DRIVE.json")
     p.add_argument("--quiet", action="store_true")
-    p.set_defaults(handler=_cmd_drive)
 
-    from causalvad.sim import compare
-
-    p = sub.add_parser("drive-compare", help="compare planners' closed-loop runs on the same routes: intervals of the difference",
-                       description=compare.__doc__, formatter_class=__import__("argparse").RawDescriptionHelpFormatter)
+    p = add_command(sub, "drive-compare", _cmd_drive_compare, help="compare planners' closed-loop runs on the same routes: intervals of the difference",
+                       description=compare.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--planner", action="append", required=True, metavar="NAME=DRIVE.json[,DRIVE.json...]",
                    help="a planner and its DRIVE.json files, one per seed (repeatable)")
     p.add_argument("--reference", required=True, help="the planner every difference is taken against (e.g. VAD)")
@@ -59,23 +67,59 @@ def add_sim_commands(sub) -> None:
     p.add_argument("--bootstrap", type=int, default=2000, help="bootstrap replicates")
     p.add_argument("--seed", type=int, default=0, help="bootstrap seed")
     p.add_argument("--out", default=None, help="DRIVE_COMPARISON.json")
-    p.set_defaults(handler=_cmd_drive_compare)
+
+
+def _cmd_drive(args) -> int:
+    from causalvad.eval.evaluate import parse_perturb  # heavy: torch, and the world's simulator (scipy, shapely)
+    from causalvad.sim.drive import format_drive, run_drive, write_drive_json  # heavy: scipy, shapely
+    from causalvad.world.pairs_store import read_world_config  # heavy: scipy, shapely
+
+    if not str(args.out).endswith(".json"):
+        raise ValueError(f"--out {args.out}: expected a file name ending in .json")
+    world = read_world_config(args.data)
+    perturb = parse_perturb(args.perturb)
+    if args.sim:
+        return _drive_highway(args, world, perturb)
+    video_dir = Path(args.out).parent / (Path(args.out).stem + "_videos") if args.video > 0 else None
+    result = run_drive(world, args.split, args.checkpoint, data_dir=args.data, routes=args.routes, reactive=args.reactive,
+                       perturb=perturb, replan_hz=args.replan_hz, pdms_every_s=args.pdms_every, first_route=args.first_route,
+                       video=args.video, video_dir=video_dir, progress=not args.quiet, duration_s=args.duration, seed=args.seed,
+                       batch=args.batch, planner_batch=args.planner_batch, workers=args.workers)
+    if args.inertia > 0:
+        from causalvad.sim.inertia import run_inertia  # heavy: as above
+
+        result["inertia"] = run_inertia(world, args.checkpoint, data_dir=args.data, routes=args.inertia, perturb=perturb,
+                                        reactive=args.reactive, seed=args.seed, batch=args.batch,
+                                        planner_batch=args.planner_batch)
+    write_drive_json(args.out, result)
+    print(format_drive(result))
+    print(f"wrote {args.out}" + (f" and {args.video} video(s) in {video_dir}" if video_dir else ""))
+    return 0
+
+
+def _drive_highway(args, world, perturb) -> int:
+    """``drive --sim highway:ENV``: the episodes in highway-env (the [highway] extra)."""
+    from causalvad.sim.drive import format_drive, write_drive_json  # heavy: as in _cmd_drive
+    from causalvad.sim.highway.drive import format_highway, parse_sim, run_highway_drive  # optional: highway-env
+
+    env_id = parse_sim(args.sim)
+    episodes = args.episodes if args.episodes is not None else args.routes
+    video_dir = Path(args.out).parent / (Path(args.out).stem + "_videos") if args.video > 0 else None
+    result = run_highway_drive(world, env_id, args.checkpoint, data_dir=args.data, episodes=episodes,
+                               first_episode=args.first_route, perturb=perturb, replan_hz=args.replan_hz,
+                               video=args.video, video_dir=video_dir, progress=not args.quiet, seed=args.seed)
+    write_drive_json(args.out, result)
+    print(format_drive(result))
+    print(format_highway(result))
+    print(f"wrote {args.out}" + (f" and {min(args.video, episodes)} video(s) in {video_dir}" if video_dir else ""))
+    return 0
 
 
 def _cmd_drive_compare(args) -> int:
-    import json
-
-    from causalvad.atomic import atomic_write_text
-    from causalvad.audit.compare_command import parse_planners
-    from causalvad.sim.compare import compare_drives, format_drive_comparison
-
     planners = parse_planners(args.planner, kind="DRIVE", writer="causalvad drive --out")
     result = compare_drives(planners, reference=args.reference, n_boot=args.bootstrap, seed=args.seed)
     print(format_drive_comparison(result))
     if args.claims_of in planners and args.claims_of != args.reference:
-        from causalvad.eval.verdicts import claim_verdicts, closed_loop_claims, verdict_lines
-        from causalvad.sim.compare import as_comparison
-
         judged = (args.claims_of, args.reference)
         claims = closed_loop_claims([p for name in judged for p in result["planners"][name]["perturb"]])
         if claims is None:
@@ -86,36 +130,4 @@ def _cmd_drive_compare(args) -> int:
     if args.out:
         atomic_write_text(args.out, json.dumps(result, indent=1))
         print(f"wrote {args.out}")
-    return 0
-
-
-def _cmd_drive(args) -> int:
-    from pathlib import Path
-
-    if args.sim:
-        from causalvad.sim.highway.drive import cmd_drive_highway
-
-        return cmd_drive_highway(args)
-    from causalvad.eval.evaluate import parse_perturb
-    from causalvad.sim.drive import format_drive, run_drive, write_drive_json
-    from causalvad.world.pairs_store import read_world_config
-
-    if not str(args.out).endswith(".json"):
-        raise ValueError(f"--out {args.out}: expected a file name ending in .json")
-    world = read_world_config(args.data)
-    perturb = parse_perturb(args.perturb)
-    video_dir = Path(args.out).parent / (Path(args.out).stem + "_videos") if args.video > 0 else None
-    result = run_drive(world, args.split, args.checkpoint, data_dir=args.data, routes=args.routes, reactive=args.reactive,
-                       perturb=perturb, replan_hz=args.replan_hz, pdms_every_s=args.pdms_every, first_route=args.first_route,
-                       video=args.video, video_dir=video_dir, progress=not args.quiet, duration_s=args.duration, seed=args.seed,
-                       batch=args.batch, planner_batch=args.planner_batch, workers=args.workers)
-    if args.inertia > 0:
-        from causalvad.sim.inertia import run_inertia
-
-        result["inertia"] = run_inertia(world, args.checkpoint, data_dir=args.data, routes=args.inertia, perturb=perturb,
-                                        reactive=args.reactive, seed=args.seed, batch=args.batch,
-                                        planner_batch=args.planner_batch)
-    write_drive_json(args.out, result)
-    print(format_drive(result))
-    print(f"wrote {args.out}" + (f" and {args.video} video(s) in {video_dir}" if video_dir else ""))
     return 0

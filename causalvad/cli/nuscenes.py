@@ -1,0 +1,38 @@
+"""`causalvad export-nuscenes | convert-nuscenes`: the world as a nuScenes dataset, and a nuScenes
+dataroot as a store (both through the official nuscenes-devkit, the [nuscenes] extra)."""
+
+from __future__ import annotations
+
+import json
+
+from causalvad.cli.common import add_command
+from causalvad.data.nuscenes_convert import convert_nuscenes
+from causalvad.data.nuscenes_export import export_nuscenes
+
+
+def register(sub) -> None:
+    p = add_command(sub, "export-nuscenes", _cmd_export_nuscenes,
+                    help="write a store split as a nuScenes dataset the official devkit opens")
+    p.add_argument("--data", required=True)
+    p.add_argument("--split", default="val")
+    p.add_argument("--out", required=True, help="nuScenes dataroot to write")
+    p.add_argument("--version", default="v1.0-mini")
+
+    p = add_command(sub, "convert-nuscenes", _cmd_convert_nuscenes,
+                    help="build a store from a nuScenes dataroot with the nuscenes-devkit")
+    p.add_argument("--dataroot", required=True)
+    p.add_argument("--version", default="v1.0-trainval")
+    p.add_argument("--out", required=True, help="store folder to write")
+    p.add_argument("--split", default="train", help="train | val | mini_train | mini_val (an export of the world: export)")
+    p.add_argument("--images", choices=("lazy", "copy"), default="lazy",
+                   help="lazy: the store references the camera JPEGs and reads them on access (default); copy: decode them into the shards")
+
+
+def _cmd_export_nuscenes(args) -> int:
+    print(json.dumps(export_nuscenes(args.data, args.split, args.out, version=args.version), indent=1))
+    return 0
+
+
+def _cmd_convert_nuscenes(args) -> int:
+    print(json.dumps(convert_nuscenes(args.dataroot, args.version, args.out, split=args.split, images=args.images), indent=1))
+    return 0

@@ -1,0 +1,116 @@
+"""`causalvad train | build-dictionary | profile`: training a planner, stage 1 of SCIS, and its cost."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from causalvad.cli.common import OVERRIDES_HELP, add_command, presets_help
+from causalvad.config import apply_overrides
+from causalvad.engine.run_config import load_run_config, run_preset
+
+
+def register(sub) -> None:
+    presets = presets_help()
+    p = add_command(sub, "train", _cmd_train, torch=True,
+                    help="train VAD (--scis none) or CausalVAD (--scis both|pdm|idm) from scratch",
+                    description="Train a planner. Single process, or `torchrun --nproc_per_node N -m causalvad train ...` "
+                                "for DDP (gloo on CPU, nccl on GPU). Writes RUN/config.yaml, log.jsonl, tensorboard/, last.pt (the final checkpoint, "
+                                "the one every command scores), summary.json; with train.select_on=train_holdout also "
+                                "selected.pt, chosen on scenes held out of train.")
+    p.add_argument("--data", required=True, help="store folder with train (and val) splits")
+    p.add_argument("--out", required=True, help="run folder")
+    p.add_argument("--preset", default=None, help=f"{presets} (model size and schedule; default nano)")
+    p.add_argument("--epochs", type=int, default=None)
+    p.add_argument("--max-steps", type=int, default=None, help="stop after N optimiser steps (overrides --epochs)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue RUN from its last.pt: alone, with its saved config.yaml; with options, they must match it "
+                        "(re-running the command that started an interrupted run also resumes it)")
+    p.add_argument("--scis", choices=("none", "pdm", "idm", "both"), default=None, help="intervention modules (default: none, the VAD baseline)")
+    p.add_argument("--dictionary", default=None, help="confounder dictionary (required with --scis other than none)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("overrides", nargs="*", help=OVERRIDES_HELP)
+
+    p = add_command(sub, "build-dictionary", _cmd_build_dictionary, torch=True,
+                    help="stage 1: cluster a trained baseline's queries into the confounder dictionary")
+    p.add_argument("--checkpoint", required=True, help="the trained baseline (run folder or .pt)")
+    p.add_argument("--data", required=True)
+    p.add_argument("--out", required=True, help="dictionary file (.safetensors)")
+    p.add_argument("--k", default=None, help="k_o,k_m,k_a (default 10,3,6)")
+    p.add_argument("--algorithm", choices=("kmeans++", "kmeans", "kmedoids"), default=None)
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--batch-size", type=int, default=8)
+    p.add_argument("--quiet", action="store_true")
+    p.add_argument("overrides", nargs="*", help="scis.* overrides, e.g. scis.collect=confident")
+
+    p = add_command(sub, "profile", _cmd_profile, torch=True,
+                    help="parameters by stage and forward latency, VAD beside CausalVAD")
+    p.add_argument("--preset", default="nano", help=f"{presets} (default nano)")
+    p.add_argument("--repeats", type=int, default=10)
+    p.add_argument("--device", default="cpu", help="cpu (default) or cuda")
+    p.add_argument("--amp", choices=("none", "bf16"), default="none", help="none: fp32 (default); bf16: bfloat16 autocast")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("overrides", nargs="*", help=OVERRIDES_HELP)
+
+
+def _cmd_train(args) -> int:
+    from causalvad.engine.train import train  # heavy: torch
+
+    for flag, value in (("--epochs", args.epochs), ("--max-steps", args.max_steps)):
+        if value is not None and value < 1:
+            raise ValueError(f"{flag} is {value}; expected a positive integer")
+    options = args.overrides or args.epochs is not None or args.max_steps is not None or args.scis is not None or args.preset is not None
+    if args.resume and not options:
+        # `--data D --out R --resume`: the run's saved config.yaml as it is
+        cfg = load_run_config(Path(args.out) / "config.yaml")
+    else:
+        # the options as given; with --resume (or on an interrupted run folder) train() checks
+        # that they match the saved config, so re-running the original command resumes
+        cfg = run_preset(args.preset or "nano", args.overrides)
+        extra = []
+        if args.epochs is not None:
+            extra += [f"train.epochs={args.epochs}", "train.max_steps=0"]
+        if args.max_steps is not None:
+            extra.append(f"train.max_steps={args.max_steps}")
+        if args.scis is not None:
+            extra.append(f"scis.mode={args.scis}")
+        cfg = apply_overrides(cfg, extra)
+    dictionary = args.dictionary
+    if dictionary is None and cfg.scis.mode != "none" and (Path(args.out) / "last.pt").exists():
+        dictionary = _recorded_dictionary(args.out)
+    summary = train(cfg, args.data, args.out, resume=args.resume, dictionary_path=dictionary, progress=not args.quiet)
+    print(json.dumps(summary, indent=1))
+    return 0
+
+
+def _recorded_dictionary(run_dir):
+    from causalvad.engine.checkpoint import load_checkpoint  # heavy: torch
+
+    record = load_checkpoint(Path(run_dir) / "last.pt").get("dictionary")
+    return record["path"] if record else None
+
+
+def _cmd_build_dictionary(args) -> int:
+    from causalvad.engine.dictionary_pipeline import build_dictionary_from_checkpoint  # heavy: torch
+
+    overrides = [o if o.startswith("scis.") else f"scis.{o}" for o in args.overrides]
+    if args.k is not None:
+        overrides.append(f"scis.k=[{args.k}]")
+    if args.algorithm is not None:
+        overrides.append(f"scis.algorithm={args.algorithm}")
+    if args.seed is not None:
+        overrides.append(f"scis.seed={args.seed}")
+    dictionary = build_dictionary_from_checkpoint(args.checkpoint, args.data, args.out, overrides,
+                                                  batch_size=args.batch_size, progress=not args.quiet)
+    print(f"wrote {args.out}: k={tuple(dictionary.k)} algorithm={dictionary.algorithm} width={dictionary.embed_dim}")
+    return 0
+
+
+def _cmd_profile(args) -> int:
+    from causalvad.engine.profile import format_profile, profile  # heavy: torch
+
+    if args.repeats < 1:
+        raise ValueError(f"--repeats is {args.repeats}; expected a positive integer")
+    result = profile(run_preset(args.preset, args.overrides), repeats=args.repeats, device=args.device, amp=args.amp)
+    print(json.dumps(result, indent=1) if args.json else format_profile(result))
+    return 0
