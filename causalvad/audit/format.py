@@ -6,7 +6,7 @@ from causalvad.audit.compare import fmt_number
 from causalvad.audit.mediation import MEDIATION_KEYS
 
 
-def cell(entry: dict | None) -> str:
+def format_cell(entry: dict | None) -> str:
     if not entry:
         return "n/a"
     lo, hi = entry["ci"]
@@ -24,15 +24,15 @@ def format_audit(summary: dict) -> str:
     cols = ("brake_recall", "false_brake_rate", "balanced_event_score", "keyframe_l2")
     lines.append(f"\n{'split':<24}" + "".join(f"{c:<32}" for c in cols))
     for split, block in summary["events"].items():
-        lines.append(f"{split:<24}" + "".join(f"{cell(block.get(c)):<32}" for c in cols))
+        lines.append(f"{split:<24}" + "".join(f"{format_cell(block.get(c)):<32}" for c in cols))
         for key, groups in block.get("by", {}).items():
             for group, cell in groups.items():
-                lines.append(f"  {key}={group:<20}"[:24].ljust(24) + "".join(f"{cell(cell.get(c)):<32}" for c in cols))
+                lines.append(f"  {key}={group:<20}"[:24].ljust(24) + "".join(f"{format_cell(cell.get(c)):<32}" for c in cols))
     if summary["pairs"]:
         lines.append(f"\n{'intervention':<24}{'kind':<10}{'response error (m)':<32}{'response ratio':<32}{'spurious sensitivity (m)':<32}")
         for name, block in summary["pairs"].items():
-            lines.append(f"{name:<24}{block['kind']:<10}{cell(block.get('response_error')):<32}"
-                         f"{cell(block.get('response_ratio')):<32}{cell(block.get('spurious_sensitivity')):<32}")
+            lines.append(f"{name:<24}{block['kind']:<10}{format_cell(block.get('response_error')):<32}"
+                         f"{format_cell(block.get('response_ratio')):<32}{format_cell(block.get('spurious_sensitivity')):<32}")
     rel = summary["reliance"]
     lines.append(f"\nreliance on {rel.get('split')} (plan displacement, m):")
     for note in ("skipped", "sites", "swaps_skipped"):
@@ -40,7 +40,7 @@ def format_audit(summary: dict) -> str:
             lines.append(f"  {note.replace('_', ' ')}: {rel[note]}")
     for kind in ("agents_swap", "agents_zero", "map_swap", "map_zero", "ego_velocity_zero"):
         if kind in rel:
-            lines.append(f"  {kind:<20} {cell(rel[kind])}")
+            lines.append(f"  {kind:<20} {format_cell(rel[kind])}")
     return "\n".join(lines)
 
 

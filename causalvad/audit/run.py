@@ -36,6 +36,7 @@ from causalvad.data.store import frame_count, list_splits, open_store
 from causalvad.eval.bootstrap import DEFAULT_CONFIDENCE, DEFAULT_REPLICATES, interval
 from causalvad.eval.grouping import group_indices
 from causalvad.hashing import sha256_of_file
+from causalvad.jsonfile import read_json
 
 FORMAT = "causalvad-audit/1"
 DEFAULT_SPLITS = ("val", "cf_empty_intersection", "cf_midblock_brake", "cf_jaywalk", "cf_cones_alone", "cf_cut_in")
@@ -267,12 +268,7 @@ def save_audit(path, audit: Audit) -> Path:
 def load_audit(path) -> Audit:
     """Read AUDIT.json and the arrays it names; errors name the file and field."""
     path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"audit {path} does not exist")
-    try:
-        summary = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise ValueError(f"audit {path} is not valid JSON ({e})") from None
+    summary = read_json(path, "AUDIT.json", "causalvad audit --out")
     if not isinstance(summary, dict) or summary.get("format") != FORMAT:
         got = summary.get("format") if isinstance(summary, dict) else type(summary).__name__
         raise ValueError(f"audit {path}: field 'format' is {got!r}, expected {FORMAT!r}")

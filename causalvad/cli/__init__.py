@@ -1,5 +1,5 @@
 """The `causalvad` command: one module per stage, each with ``register(subparsers)``, listed in
-pipeline order. The top floor: it may import every room below it.
+pipeline order.
 
     causalvad generate --out runs/world --preset nano
     causalvad world-stats runs/world
@@ -11,6 +11,8 @@ pipeline order. The top floor: it may import every room below it.
 
 Each module's top-level imports stay light (no torch, matplotlib or the world's simulator), so
 building the parser costs little; a handler imports its stage's heavy modules when it runs.
+
+Imports: every floor below it (reproduce/, audit/, sim/, eval/, engine/, world/, viz/, data/, the base floor).
 """
 
 from causalvad.cli.main import main

@@ -1,4 +1,7 @@
-"""The sample contract, batches, the on-disk store and the torch Dataset."""
+"""The sample contract, batches, the on-disk store and the torch Dataset.
+
+Imports: the base floor only.
+"""
 
 from causalvad.data.sample import DrivingSample
 from causalvad.data.store import open_store as _open

@@ -141,7 +141,7 @@ def read_state_dict(path) -> dict[str, torch.Tensor]:
         if importlib.util.find_spec("safetensors") is None:
             raise BackboneWeightsError(f"backbone weights {path}: reading .safetensors needs the safetensors package "
                                        "(pip install safetensors), or give the .pth file")
-        from safetensors.torch import load_file
+        from safetensors.torch import load_file  # checked above: only .safetensors weights need it
 
         try:
             state = load_file(str(path), device="cpu")

@@ -4,7 +4,7 @@ Stage 1: ``build_dictionary(model, batches, cfg, work_dir, checkpoint_hash).save
 (``engine.dictionary_pipeline`` runs it from a checkpoint and a store).
 Stage 2: ``attach_scis(model, ConfounderDictionary.load(path), cfg)`` then train from scratch.
 
-Imports: model/, data/ and the base floor. ``scis.config`` loads no torch; the names below load
+Imports: model/ and the base floor. ``scis.config`` loads no torch; the names below load
 the modules that define them on first use, so reading a config stays light.
 """
 

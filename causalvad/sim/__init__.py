@@ -18,8 +18,8 @@
   inertia.py       the inertia test (start behind a lead that drives off; false starts its control)
   compare.py       `causalvad drive-compare`: planners on the same routes, paired route-bootstrap intervals
   video.py         rollout GIF / MP4 through matplotlib's animation writers
-  commands.py      the CLI registration
+  highway/         the highway-env adapter (the [highway] extra)
 
-Imports point down: sim/ uses world/, data/, eval/ helpers, audit.planners, audit.estimate and the
-model's public interface; cli.py and eval/'s closed-loop tables import sim/.
+Imports: eval/ (the planner factory, the baselines, the perturbations, the bootstrap), world/,
+data/ and the base floor; the model only through eval's planners.
 """

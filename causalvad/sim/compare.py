@@ -27,12 +27,12 @@ Metrics, as the closed-loop tables report them:
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
 from causalvad.eval.bootstrap import DEFAULT_REPLICATES, Estimand, difference_interval, interval, ratio
+from causalvad.jsonfile import read_json
 
 ROUTE_KEYS = ("split", "world_seed", "reactive", "replan_hz", "pdms_every_s")
 ROUTE_METRICS = ("driving_score", "route_completion", "success_rate", "collisions_per_route")
@@ -44,12 +44,7 @@ def load_drive(path) -> dict:
     """The DRIVE.json block of ``path`` (a DRIVE.json, or a closed-loop cache holding one under
     ``closed_loop``); a clear error names the file and the field that is missing."""
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such DRIVE.json (write it with `causalvad drive --out`)")
-    try:
-        data = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{path}: not JSON ({e})") from None
+    data = read_json(path, "DRIVE.json", "causalvad drive --out")
     drive = data.get("closed_loop", data) if isinstance(data, dict) else None
     if not isinstance(drive, dict) or not isinstance(drive.get("routes"), list) or not drive["routes"]:
         raise ValueError(f"{path}: field 'routes' missing or empty; expected a DRIVE.json from `causalvad drive`")

@@ -7,5 +7,7 @@ elements) -> ``latents`` (the structural causal model's draws per split, where t
 ``collision`` / ``simulate`` (collision-free guarantee) -> ``frames`` (DrivingSamples and their
 context keys) with ``raster`` and ``cameras`` (sensors) -> ``generate`` (sharded, resumable
 store) and ``stats`` (the confounder statistics); ``interventions`` and ``pairs`` (paired do()
-scenes for the causal audit).
+scenes for the causal audit), with ``pairs_store`` writing and reading their folder.
+
+Imports: data/ and the base floor.
 """

@@ -68,6 +68,7 @@ from causalvad.world.expert import simulate_expert
 from causalvad.world.frames import EgoFrame, build_frames
 from causalvad.world.interventions import INTERVENTIONS, JUNCTIONS, Factual, Unplaceable, crosswalk_ahead, lead_index
 from causalvad.world.latents import draw_latents
+from causalvad.world.oracle import decorrelated_latents
 from causalvad.world.scenario import build_scene
 from causalvad.world.simulate import SceneFailed, SimulatedScene, cone_positions, run_scene
 
@@ -203,9 +204,7 @@ def _preview(scene):
 
 def _draw_base(rng, cfg: WorldConfig, pcfg: PairsConfig, iv):
     """(base scene, its factual simulation, key frame, key step, redraws) for ``iv``."""
-    draw = draw_latents
-    if getattr(cfg, "decorrelated", False):
-        from causalvad.world.oracle import decorrelated_latents as draw
+    draw = decorrelated_latents if getattr(cfg, "decorrelated", False) else draw_latents
     base = iv.base
     for redraw in range(pcfg.base_tries):
         num_frames = int(rng.integers(cfg.min_frames, cfg.max_frames + 1))

@@ -9,6 +9,8 @@
   selection.py               hierarchical planning selection (command, then collision-aware rescoring)
   model.py                   ``SparseDrive``: the assembly, ``SparseOutputs``, ``count_parameters``
   losses.py                  ``sparse_loss`` = ``vad_loss`` + planning modes + ego status
+
+Imports: model/ (its backbones, BEV encoders, decoders, losses, matching), data/ and the base floor.
 """
 
 from causalvad.model.sparse.losses import sparse_loss
