@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-PACKAGE = Path(__file__).resolve().parents[1] / "causalvad"
+PACKAGE = Path(__file__).resolve().parents[1] / "causalvad"  # tests/test_house.py -> the repository
 
 # Floors, bottom to top: a room may import its own floor and those below it.
 FLOORS = ("base", "data", "viz", "model", "model.sparse", "scis", "world", "engine", "eval", "sim", "audit",

@@ -1,0 +1,24 @@
+"""Fixtures several rooms' tests share. Test data is always made here, never read from a
+generated world on disk; the helpers beside this file (``sample_factory``, ``audit_pairs``,
+``metrics_reference``) build it."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+from sample_factory import write_store
+
+from causalvad.world.config import world_preset
+
+
+@pytest.fixture(scope="module")
+def small_store(tmp_path_factory):
+    """A hand-made store: 8 train and 4 val samples in 2 shards, speeds 3, 4, 5 m/s in turn."""
+    return write_store(tmp_path_factory.mktemp("store"), {"train": 8, "val": 4}, num_shards=2, speed=lambda i: 3.0 + i % 3)
+
+
+@pytest.fixture(scope="module")
+def raster_world():
+    """The smoke world's config with the raster sensor only (the closed loop's speed)."""
+    return dataclasses.replace(world_preset("smoke"), sensors=("raster",))
