@@ -12,7 +12,7 @@ from causalvad.audit.compare import compare_audits, format_comparison
 from causalvad.audit.format import format_agent_use, format_audit, format_mediation, format_probe
 from causalvad.audit.mediation import site_mediation, summarize_mediation
 from causalvad.audit.run import AuditConfig, run_audit, save_audit
-from causalvad.cli.common import add_command, parse_planners
+from causalvad.cli.common import add_command, fit_named_baseline, parse_planners
 from causalvad.data.store import open_store
 from causalvad.eval.verdicts import claim_verdicts, testbed_bites, verdict_lines
 
@@ -107,6 +107,7 @@ def _cmd_audit(args) -> int:
 
     if args.figure is not None and not str(args.figure).lower().endswith(".png"):
         raise ValueError(f"--figure {args.figure}: expected a file name ending in .png")
+    fit_named_baseline(args.checkpoint, args.data, args.seed)
     cfg = AuditConfig(decel_threshold=args.decel_threshold, accel_eps=args.accel_eps, bootstrap=args.bootstrap, seed=args.seed)
     audit = run_audit(args.checkpoint, args.data, pairs_dir=args.pairs, splits=args.splits, by=tuple(args.by),
                       limit=args.limit, cfg=cfg, device=args.device, progress=not args.quiet)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from causalvad.engine.run_config import PRESETS
@@ -43,3 +44,16 @@ def parse_planners(items: list[str], kind: str = "AUDIT", writer: str = "causalv
                 raise FileNotFoundError(f"--planner {name}: {kind} file {path} does not exist (write it with `{writer}`)")
         planners[name.strip()] = paths
     return planners
+
+
+def fit_named_baseline(spec: str, data_dir, seed: int) -> None:
+    """A command that scores the ``ego-mlp`` baseline runs its fit step first (what
+    ``causalvad fit-ego-mlp`` does; a fit that exists is kept), so scoring itself writes nothing."""
+    if spec != "ego-mlp":
+        return
+    from causalvad.eval.evaluate import fit_ego_mlp, fitted_ego_mlp  # heavy: torch
+
+    if fitted_ego_mlp(data_dir, seed) is None:
+        print(f"fitting the ego-mlp baseline (seed {seed}) on {data_dir}/train, as `causalvad fit-ego-mlp` does",
+              file=sys.stderr)
+    fit_ego_mlp(data_dir, seed)

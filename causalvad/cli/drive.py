@@ -8,7 +8,7 @@ import json
 from pathlib import Path
 
 from causalvad.atomic import atomic_write_text
-from causalvad.cli.common import add_command, parse_planners
+from causalvad.cli.common import add_command, fit_named_baseline, parse_planners
 from causalvad.eval.verdicts import claim_verdicts, closed_loop_claims, verdict_lines
 from causalvad.sim import compare
 from causalvad.sim.compare import as_comparison, compare_drives, format_drive_comparison
@@ -78,6 +78,7 @@ def _cmd_drive(args) -> int:
         raise ValueError(f"--out {args.out}: expected a file name ending in .json")
     world = read_world_config(args.data)
     perturb = parse_perturb(args.perturb)
+    fit_named_baseline(args.checkpoint, args.data, args.seed)
     if args.sim:
         return _drive_highway(args, world, perturb)
     video_dir = Path(args.out).parent / (Path(args.out).stem + "_videos") if args.video > 0 else None

@@ -6,11 +6,20 @@ import json
 import sys
 
 from causalvad.atomic import atomic_write_text
-from causalvad.cli.common import add_command
+from causalvad.cli.common import add_command, fit_named_baseline
 from causalvad.data.store import open_store
 
 
 def register(sub) -> None:
+    p = add_command(sub, "fit-ego-mlp", _cmd_fit_ego_mlp, torch=True,
+                    help="fit the ego-status MLP baseline (AD-MLP's shortcut) on a store's train split",
+                    description="Fit the ego-mlp baseline on DATA's train split and write DATA/baselines/ego-mlp-seedS.pt, "
+                                "which `evaluate`, `audit` and `drive --checkpoint ego-mlp` read (they run this step "
+                                "themselves when the fit is missing). A fit that exists is kept.")
+    p.add_argument("--data", required=True, help="store folder (its train split)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the fit (the scoring commands' --seed)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
     p = add_command(sub, "predict", _cmd_predict, torch=True,
                     help="run a trained planner over a split and write its predictions (.npz)")
     p.add_argument("--checkpoint", required=True, help="run folder (its final last.pt) or a .pt file (e.g. RUN/selected.pt)")
@@ -53,6 +62,15 @@ def register(sub) -> None:
     p.add_argument("--quiet", action="store_true")
 
 
+def _cmd_fit_ego_mlp(args) -> int:
+    from causalvad.eval.evaluate import fit_ego_mlp  # heavy: torch
+
+    if args.seed < 0:
+        raise ValueError(f"--seed is {args.seed}; expected 0 or a positive integer")
+    print(f"wrote {fit_ego_mlp(args.data, seed=args.seed, progress=not args.quiet)}")
+    return 0
+
+
 def _cmd_predict(args) -> int:
     from causalvad.engine.checkpoint import check_scorable, describe_checkpoint  # heavy: torch
     from causalvad.engine.inference import load_trained, predict, save_predictions  # heavy: torch
@@ -70,6 +88,7 @@ def _cmd_predict(args) -> int:
 def _cmd_evaluate(args) -> int:
     from causalvad.eval.evaluate import evaluate  # heavy: torch
 
+    fit_named_baseline(args.checkpoint, args.data, args.seed)
     result = evaluate(args.data, args.split, checkpoint=args.checkpoint, predictions_path=args.predictions,
                       protocol=args.protocol, collision=args.collision, perturb=args.perturb,
                       context_noise=args.context_noise, limit=args.limit, progress=not args.quiet, seed=args.seed,

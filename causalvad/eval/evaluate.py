@@ -72,25 +72,54 @@ def parse_context_noise(spec: str | None) -> dict | None:
     return {"target": key.strip(), "magnitude": magnitude}
 
 
-def ego_mlp_for(data_dir, seed: int = 0, progress: bool = False, cache_dir=None):
-    """The ego-status MLP trained on ``data_dir``'s train split, cached beside the store
-    (``DATA/baselines``) or, where the store is read-only, in ``cache_dir/baselines``."""
-    name = f"ego-mlp-seed{seed}.pt"
-    places = [Path(data_dir) / "baselines"] + ([Path(cache_dir) / "baselines"] if cache_dir is not None else [])
-    for folder in places:
-        if (folder / name).exists():
-            return load_ego_mlp(folder / name)
-    model = train_ego_mlp(open_store(data_dir, "train"), seed=seed)
-    for folder in places:
+def ego_mlp_file(folder, seed: int = 0) -> Path:
+    """Where the ego-MLP fitted with ``seed`` lives under ``folder`` (a store, or an output folder)."""
+    return Path(folder) / "baselines" / f"ego-mlp-seed{seed}.pt"
+
+
+def _ego_mlp_places(data_dir, cache_dir) -> list[Path]:
+    return [Path(data_dir)] + ([Path(cache_dir)] if cache_dir is not None else [])
+
+
+def fitted_ego_mlp(data_dir, seed: int = 0, cache_dir=None) -> Path | None:
+    """The fit of ``data_dir``'s ego-MLP: beside the store, else under ``cache_dir``; None if there is none."""
+    for folder in _ego_mlp_places(data_dir, cache_dir):
+        if ego_mlp_file(folder, seed).exists():
+            return ego_mlp_file(folder, seed)
+    return None
+
+
+def fit_ego_mlp(data_dir, seed: int = 0, cache_dir=None, progress: bool = False) -> Path:
+    """The named step ``causalvad fit-ego-mlp``: fit the ego-status MLP on ``data_dir``'s train
+    split and write it beside the store (``DATA/baselines/ego-mlp-seed{seed}.pt``) or, where the
+    store is read-only, under ``cache_dir/baselines``. A fit that exists is kept. Returns its path."""
+    existing = fitted_ego_mlp(data_dir, seed, cache_dir)
+    if existing is not None:
+        return existing
+    model = train_ego_mlp(open_store(data_dir, "train"), seed=seed, progress=progress)
+    for folder in _ego_mlp_places(data_dir, cache_dir):
+        path = ego_mlp_file(folder, seed)
         try:
-            folder.mkdir(parents=True, exist_ok=True)
-            if os.access(folder, os.W_OK):
-                save_ego_mlp(model, folder / name)
-                return model
+            path.parent.mkdir(parents=True, exist_ok=True)
+            if os.access(path.parent, os.W_OK):
+                save_ego_mlp(model, path)
+                return path
         except OSError:
             continue
-    raise OSError(f"ego-mlp cache: cannot write {name} in {' or '.join(str(f) for f in places)} "
+    places = " or ".join(str(ego_mlp_file(f, seed).parent) for f in _ego_mlp_places(data_dir, cache_dir))
+    raise OSError(f"ego-mlp: cannot write ego-mlp-seed{seed}.pt in {places} "
                   "(a read-only store: pass an output folder as cache_dir)")
+
+
+def ego_mlp_for(data_dir, seed: int = 0, cache_dir=None):
+    """The fitted ego-MLP of ``data_dir`` (``fit_ego_mlp``). Scoring never fits it: without a fit
+    this is an error that names the step to run."""
+    path = fitted_ego_mlp(data_dir, seed, cache_dir)
+    if path is None:
+        raise FileNotFoundError(f"the ego-mlp baseline of {data_dir} is not fitted for seed {seed} "
+                                f"(no {ego_mlp_file(data_dir, seed)}): run `causalvad fit-ego-mlp --data {data_dir} "
+                                f"--seed {seed}` first")
+    return load_ego_mlp(path)
 
 
 def baseline_predictions(name: str, data_dir, store, limit: int = 0, perturb: dict | None = None, seed: int = 0) -> dict:

@@ -73,12 +73,15 @@ def drive_planner(world_dir: Path, spec: str, seed: int, routes: int, inertia_ro
     from causalvad.sim.drive import round_floats, run_drive  # heavy: scipy, shapely
     from causalvad.sim.inertia import run_inertia  # heavy: scipy, shapely
     from causalvad.sim.pdms import aggregate_pdms  # heavy: scipy, shapely
+    from causalvad.eval.evaluate import fit_ego_mlp  # heavy: torch
     from causalvad.sim.planners import make_planner  # heavy: scipy, shapely, torch
     from causalvad.sim.routes import draw_route  # heavy: scipy, shapely
     from causalvad.sim.vector import pdms_many  # heavy: scipy, shapely, torch
     from causalvad.world.pairs_store import read_world_config  # heavy: scipy, shapely
 
     world = read_world_config(world_dir)
+    if spec == "ego-mlp":
+        fit_ego_mlp(world_dir, seed, cache_dir=cache_dir)  # kept when the metrics stage fitted it already
     planner, record = make_planner(spec, world_dir, None, seed=seed, cache_dir=cache_dir)
     closed = run_drive(world, "val", planner, routes=routes, batch=batch, progress=progress)
     closed["planner"], closed["planner_record"] = spec, record

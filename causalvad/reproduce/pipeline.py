@@ -38,6 +38,7 @@ from causalvad.engine.run_config import run_preset
 from causalvad.eval.evaluate import (
     align,
     baseline_predictions,
+    fit_ego_mlp,
     model_predictions,
     parse_context_noise,
     parse_perturb,
@@ -142,6 +143,8 @@ class _Evaluator:
             preds = model_predictions(self._model(source), store, perturb=parse_perturb(perturb),
                                       context_noise=parse_context_noise(noise), progress=self.progress, seed=seed)
         else:
+            if source == "ego-mlp":
+                fit_ego_mlp(self.world, seed)  # the named fit step, where the baseline is first scored
             preds = baseline_predictions(source, self.world, store, perturb=parse_perturb(perturb), seed=seed)
         seconds = time.perf_counter() - started
         samples, _, _ = align(preds, store)

@@ -6,6 +6,7 @@ import pytest
 from sample_factory import write_store
 
 from causalvad.cli import main
+from causalvad.cli.main import build_parser
 
 COMMON = ["--preset", "smoke", "--quiet", "train.batch_size=2", "train.threads=1"]
 
@@ -15,9 +16,16 @@ def store_dir(tmp_path_factory):
     return write_store(tmp_path_factory.mktemp("store"), {"train": 8, "val": 4})
 
 
-@pytest.mark.parametrize("command", ["generate", "world-stats", "show", "train", "predict", "build-dictionary",
-                                     "profile", "evaluate", "reproduce", "export-nuscenes", "convert-nuscenes",
-                                     "interventions", "audit", "audit-compare"])
+COMMANDS = tuple(build_parser()._subparsers._group_actions[0].choices)
+
+
+def test_the_commands_are_listed_in_pipeline_order():
+    assert COMMANDS.index("generate") < COMMANDS.index("interventions") < COMMANDS.index("train") \
+        < COMMANDS.index("predict") < COMMANDS.index("audit") < COMMANDS.index("drive") < COMMANDS.index("reproduce")
+    assert {"fit-ego-mlp", "agent-use", "drive-compare", "export-nuscenes"} <= set(COMMANDS)
+
+
+@pytest.mark.parametrize("command", COMMANDS)
 def test_every_command_explains_itself(command, capsys):
     with pytest.raises(SystemExit) as done:
         main([command, "--help"])
@@ -74,3 +82,14 @@ def test_bad_predictions_file_is_named(store_dir, tmp_path, capsys):
     bad.write_bytes(b"not a zip")
     assert main(["evaluate", "--data", str(store_dir), "--split", "val", "--predictions", str(bad)]) == 1
     assert "bad.npz" in capsys.readouterr().err
+
+
+def test_fitting_the_ego_mlp_is_a_step_of_its_own(store_dir, capsys):
+    """`fit-ego-mlp` writes the baseline's weights beside the store; `evaluate --checkpoint ego-mlp`
+    scores that fit and leaves the file as it was."""
+    assert main(["fit-ego-mlp", "--data", str(store_dir), "--seed", "1", "--quiet"]) == 0
+    path = store_dir / "baselines" / "ego-mlp-seed1.pt"
+    assert path.is_file() and str(path) in capsys.readouterr().out
+    before = path.read_bytes()
+    assert main(["evaluate", "--data", str(store_dir), "--split", "val", "--checkpoint", "ego-mlp", "--seed", "1", "--quiet"]) == 0
+    assert path.read_bytes() == before and "L2 (m)" in capsys.readouterr().out

@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 import torch
-from sample_factory import make_sample, write_store
+from sample_factory import make_sample
 
 from causalvad.engine.run_config import load_run_config, run_preset
 from causalvad.data.store import StoreWriter
@@ -16,11 +16,6 @@ from causalvad.engine.inference import load_trained, predict
 from causalvad.engine.schedule import lr_factor
 from causalvad.engine.train import train
 from causalvad.errors import NonFiniteLossError
-
-
-@pytest.fixture(scope="module")
-def store_dir(tmp_path_factory):
-    return write_store(tmp_path_factory.mktemp("store"), {"train": 8, "val": 4}, num_shards=2, speed=lambda i: 3.0 + i % 3)
 
 
 def _cfg(steps=4, **extra):
@@ -37,9 +32,9 @@ def test_lr_schedule_warms_up_then_anneals():
     assert lr_factor(50, 100, 0, 1 / 3, 1e-3) == pytest.approx(0.5 * (1 + 1e-3), rel=1e-6)
 
 
-def test_train_writes_run_and_resume_is_bit_for_bit(store_dir, tmp_path):
+def test_train_writes_run_and_resume_is_bit_for_bit(small_store, tmp_path):
     full = tmp_path / "full"
-    train(_cfg(6), store_dir, full, progress=False)
+    train(_cfg(6), small_store, full, progress=False)
     assert {"config.yaml", "log.jsonl", "last.pt", "summary.json"} <= set(os.listdir(full))
     assert not {"best.pt", "selected.pt"} & set(os.listdir(full))  # select_on=none: the final checkpoint only
     assert load_run_config(full / "config.yaml").train.max_steps == 6
@@ -58,11 +53,11 @@ def test_train_writes_run_and_resume_is_bit_for_bit(store_dir, tmp_path):
     engine_train.save_checkpoint = save_then_die
     try:
         with pytest.raises(KeyboardInterrupt):
-            train(_cfg(6), store_dir, part, progress=False)
+            train(_cfg(6), small_store, part, progress=False)
     finally:
         engine_train.save_checkpoint = real_save
     assert torch.load(part / "last.pt", weights_only=True)["step"] == 4
-    train(_cfg(6), store_dir, part, resume=True, progress=False)
+    train(_cfg(6), small_store, part, resume=True, progress=False)
     a = torch.load(full / "last.pt", weights_only=True)["model"]
     b = torch.load(part / "last.pt", weights_only=True)["model"]
     assert a.keys() == b.keys()
@@ -71,17 +66,17 @@ def test_train_writes_run_and_resume_is_bit_for_bit(store_dir, tmp_path):
     assert steps == sorted(steps)
 
 
-def test_a_finished_run_is_not_overwritten(store_dir, tmp_path):
-    train(_cfg(2), store_dir, tmp_path / "run", progress=False)
+def test_a_finished_run_is_not_overwritten(small_store, tmp_path):
+    train(_cfg(2), small_store, tmp_path / "run", progress=False)
     before = (tmp_path / "run" / "last.pt").read_bytes()
     with pytest.raises(FileExistsError, match="finished run .*choose another --out"):
-        train(_cfg(2), store_dir, tmp_path / "run", progress=False)
+        train(_cfg(2), small_store, tmp_path / "run", progress=False)
     assert (tmp_path / "run" / "last.pt").read_bytes() == before
 
 
-def test_corrupt_and_mismatched_checkpoints_are_named(store_dir, tmp_path):
+def test_corrupt_and_mismatched_checkpoints_are_named(small_store, tmp_path):
     run = tmp_path / "run"
-    train(_cfg(2), store_dir, run, progress=False)
+    train(_cfg(2), small_store, run, progress=False)
     bad = tmp_path / "bad.pt"
     bad.write_bytes((run / "last.pt").read_bytes()[:1000])
     with pytest.raises(CheckpointError, match="bad.pt.*corrupt"):
@@ -96,7 +91,7 @@ def test_corrupt_and_mismatched_checkpoints_are_named(store_dir, tmp_path):
         load_trained(tmp_path / "mismatch.pt")
 
 
-def test_non_finite_loss_stops_with_the_term_and_step(store_dir, tmp_path, monkeypatch):
+def test_non_finite_loss_stops_with_the_term_and_step(small_store, tmp_path, monkeypatch):
     import causalvad.engine.train as train_module
 
     real = train_module.loss_function
@@ -114,26 +109,26 @@ def test_non_finite_loss_stops_with_the_term_and_step(store_dir, tmp_path, monke
 
     monkeypatch.setattr(train_module, "loss_function", poisoned_loss_function)
     with pytest.raises(NonFiniteLossError, match="at step 0"):
-        train(_cfg(2), store_dir, tmp_path / "run", progress=False)
+        train(_cfg(2), small_store, tmp_path / "run", progress=False)
 
 
-def test_predict_returns_documented_arrays(store_dir, tmp_path):
+def test_predict_returns_documented_arrays(small_store, tmp_path):
     from causalvad.data.store import open_store
 
-    train(_cfg(2), store_dir, tmp_path / "run", progress=False)
+    train(_cfg(2), small_store, tmp_path / "run", progress=False)
     model, _, _ = load_trained(tmp_path / "run")
-    preds = predict(model, open_store(store_dir, "val"), batch_size=3, progress=False)
+    preds = predict(model, open_store(small_store, "val"), batch_size=3, progress=False)
     assert preds["plan"].shape == (4, 6, 2)
-    assert list(preds["token"]) == [s.token for s in open_store(store_dir, "val")]
+    assert list(preds["token"]) == [s.token for s in open_store(small_store, "val")]
     for name in ("det_boxes", "det_scores", "map_polylines", "motion_trajs", "ego_query", "ego_agent_attention"):
         assert len(preds[name]) == 4, name
 
 
-def test_torchrun_two_processes_keep_replicas_identical(store_dir, tmp_path):
+def test_torchrun_two_processes_keep_replicas_identical(small_store, tmp_path):
     run = tmp_path / "ddp"
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
-           "-m", "causalvad", "train", "--data", str(store_dir), "--out", str(run), "--preset", "smoke", "--quiet",
+           "-m", "causalvad", "train", "--data", str(small_store), "--out", str(run), "--preset", "smoke", "--quiet",
            "train.max_steps=3", "train.batch_size=2", "train.threads=1"]
     done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=240)
     assert done.returncode == 0, done.stderr[-3000:]
@@ -156,7 +151,7 @@ def test_unreadable_run_config_is_named(tmp_path):
 
 
 @pytest.mark.slow
-def test_torchrun_rank_that_dies_stops_the_run_and_resume_finishes_it(store_dir, tmp_path):
+def test_torchrun_rank_that_dies_stops_the_run_and_resume_finishes_it(small_store, tmp_path):
     """Rank 1 exits at step 5 (the fault-injection hook); the other rank must not hang, the command
     must fail, and --resume must continue from last.pt (step 4) to the end."""
     import time
@@ -168,7 +163,7 @@ def test_torchrun_rank_that_dies_stops_the_run_and_resume_finishes_it(store_dir,
     env = {**base, "OMP_NUM_THREADS": "1", "CAUSALVAD_DIST_TIMEOUT_S": "60"}
     # the agent polls its workers every 1 s: rank 0 (blocked in a collective) sees the reset first
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", "--monitor-interval", "1",
-           "-m", "causalvad", "train", "--data", str(store_dir), "--out", str(run), "--preset", "smoke", "--quiet",
+           "-m", "causalvad", "train", "--data", str(small_store), "--out", str(run), "--preset", "smoke", "--quiet",
            "train.max_steps=6", "train.batch_size=2", "train.threads=1", "train.checkpoint_every_steps=2"]
     started = time.monotonic()
     died = subprocess.run(cmd, capture_output=True, text=True, env={**env, FAULT_KILL_ENV: "1:5"}, timeout=240)
@@ -198,18 +193,18 @@ def test_torchrun_rank_that_dies_stops_the_run_and_resume_finishes_it(store_dir,
 
 
 @pytest.fixture(scope="module")
-def trained_model(store_dir, tmp_path_factory):
+def trained_model(small_store, tmp_path_factory):
     run = tmp_path_factory.mktemp("predict_run") / "run"
-    train(_cfg(2), store_dir, run, progress=False)
+    train(_cfg(2), small_store, run, progress=False)
     model, _, _ = load_trained(run)
     return model
 
 
-def test_predict_does_not_depend_on_the_batch_size_and_plan_is_the_forward(store_dir, trained_model):
+def test_predict_does_not_depend_on_the_batch_size_and_plan_is_the_forward(small_store, trained_model):
     from causalvad.data.batch import collate
     from causalvad.data.store import open_store
 
-    val = open_store(store_dir, "val")
+    val = open_store(small_store, "val")
     one = predict(trained_model, val, batch_size=1, progress=False)
     three = predict(trained_model, val, batch_size=3, progress=False)  # batches of 3 and 1
     assert list(one["token"]) == list(three["token"]) == [s.token for s in val]
@@ -315,9 +310,9 @@ def test_distributed_timeout_is_bounded_and_named(monkeypatch):
             dist_timeout()
 
 
-def test_sparsedrive_trains_with_its_own_loss_terms(store_dir, tmp_path):
+def test_sparsedrive_trains_with_its_own_loss_terms(small_store, tmp_path):
     cfg = run_preset("sparse-smoke", ["train.max_steps=2", "train.batch_size=2", "train.log_every_steps=1", "train.threads=1"])
-    train(cfg, store_dir, tmp_path / "run", progress=False)
+    train(cfg, small_store, tmp_path / "run", progress=False)
     records = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
     steps = [r for r in records if "loss/total" in r]
     vals = [r for r in records if "val/total" in r]

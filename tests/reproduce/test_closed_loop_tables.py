@@ -86,19 +86,30 @@ def test_bad_planners(world_dir, tmp_path):
 
 
 def test_ego_mlp_cache_falls_back_to_the_output(world_dir, tmp_path, monkeypatch):
-    """A read-only world store: the ego-mlp weights go to cache_dir/baselines (then are reused)."""
+    """A read-only world store: the fit step writes the ego-mlp weights to cache_dir/baselines, and
+    scoring then reads them from there."""
     import os
     from pathlib import Path
 
-    from causalvad.eval.evaluate import ego_mlp_for
+    from causalvad.eval.evaluate import ego_mlp_for, fit_ego_mlp
 
     real = os.access
     monkeypatch.setattr(os, "access", lambda p, mode, *a, **k: False if Path(p).is_relative_to(world_dir) else real(p, mode, *a, **k))
-    ego_mlp_for(world_dir, seed=3, cache_dir=tmp_path)
+    assert fit_ego_mlp(world_dir, seed=3, cache_dir=tmp_path) == tmp_path / "baselines" / "ego-mlp-seed3.pt"
     assert (tmp_path / "baselines" / "ego-mlp-seed3.pt").is_file()
     assert not (world_dir / "baselines" / "ego-mlp-seed3.pt").exists()
+    assert ego_mlp_for(world_dir, seed=3, cache_dir=tmp_path) is not None
     with pytest.raises(OSError, match="read-only store"):
-        ego_mlp_for(world_dir, seed=4)
+        fit_ego_mlp(world_dir, seed=4)
+
+
+def test_scoring_the_ego_mlp_never_fits_it(world_dir):
+    """Fitting is its own step: without a fit, scoring is an error naming the step, and writes nothing."""
+    from causalvad.eval.evaluate import ego_mlp_for
+
+    with pytest.raises(FileNotFoundError, match="causalvad fit-ego-mlp --data .* --seed 5"):
+        ego_mlp_for(world_dir, seed=5)
+    assert not (world_dir / "baselines" / "ego-mlp-seed5.pt").exists()
 
 
 def test_paired_differences_and_claim_verdicts_from_the_cache(tables, world_dir, monkeypatch):

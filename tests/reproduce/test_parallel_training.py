@@ -4,16 +4,10 @@ import json
 
 import pytest
 import torch
-from sample_factory import write_store
 
 from causalvad.engine.run_config import run_preset
 from causalvad.engine.checkpoint import load_checkpoint
 from causalvad.reproduce.parallel_training import TrainingJob, _logged_step, train_side_by_side, train_stage, worker_layout
-
-
-@pytest.fixture(scope="module")
-def store_dir(tmp_path_factory):
-    return write_store(tmp_path_factory.mktemp("store"), {"train": 8, "val": 4}, num_shards=2, speed=lambda i: 3.0 + i % 3)
 
 
 def _cfg(seed: int):
@@ -36,14 +30,14 @@ def test_worker_layout_refuses_nonpositive_counts():
         worker_layout(0, 2, 1)
 
 
-def test_side_by_side_runs_equal_the_same_runs_trained_alone_with_one_thread(store_dir, tmp_path):
-    jobs = [TrainingJob(f"s{seed}", _cfg(seed), store_dir, tmp_path / "together" / f"s{seed}") for seed in (0, 1)]
+def test_side_by_side_runs_equal_the_same_runs_trained_alone_with_one_thread(small_store, tmp_path):
+    jobs = [TrainingJob(f"s{seed}", _cfg(seed), small_store, tmp_path / "together" / f"s{seed}") for seed in (0, 1)]
     train_side_by_side(jobs, max_jobs=2, threads=2, progress=False)
     before = torch.get_num_threads()
     torch.set_num_threads(1)  # what each worker ran with
     try:
         for seed in (0, 1):
-            train_stage(_cfg(seed), store_dir, tmp_path / "alone" / f"s{seed}", None, progress=False)
+            train_stage(_cfg(seed), small_store, tmp_path / "alone" / f"s{seed}", None, progress=False)
     finally:
         torch.set_num_threads(before)
     for seed in (0, 1):
@@ -57,16 +51,16 @@ def test_side_by_side_runs_equal_the_same_runs_trained_alone_with_one_thread(sto
     assert any(not torch.equal(seed0[k], seed1[k]) for k in seed0)  # two runs, not one run twice
 
 
-def test_a_finished_run_is_not_trained_again(store_dir, tmp_path):
-    job = TrainingJob("s0", _cfg(0), store_dir, tmp_path / "s0")
+def test_a_finished_run_is_not_trained_again(small_store, tmp_path):
+    job = TrainingJob("s0", _cfg(0), small_store, tmp_path / "s0")
     train_side_by_side([job], max_jobs=2, threads=2, progress=False)
     stamp = (tmp_path / "s0" / "summary.json").stat().st_mtime_ns
     train_side_by_side([job, job], max_jobs=2, threads=2, progress=False)
     assert (tmp_path / "s0" / "summary.json").stat().st_mtime_ns == stamp
 
 
-def test_a_failed_training_is_named_after_the_others_finish(store_dir, tmp_path):
-    good = TrainingJob("good", _cfg(0), store_dir, tmp_path / "good")
+def test_a_failed_training_is_named_after_the_others_finish(small_store, tmp_path):
+    good = TrainingJob("good", _cfg(0), small_store, tmp_path / "good")
     bad = TrainingJob("bad", _cfg(1), tmp_path / "no-such-world", tmp_path / "bad")
     with pytest.raises(RuntimeError, match=r"training bad into .*bad failed"):
         train_side_by_side([bad, good], max_jobs=2, threads=2, progress=False)
@@ -81,16 +75,16 @@ def test_logged_step_reads_the_last_whole_record(tmp_path):
     assert _logged_step(log) == 20
 
 
-def test_background_trainings_run_while_this_process_works_and_stop_ends_them(store_dir, tmp_path):
+def test_background_trainings_run_while_this_process_works_and_stop_ends_them(small_store, tmp_path):
     import multiprocessing
 
     from causalvad.reproduce.parallel_training import BackgroundTrainings
 
-    done = TrainingJob("done", _cfg(0), store_dir, tmp_path / "done")
+    done = TrainingJob("done", _cfg(0), small_store, tmp_path / "done")
     BackgroundTrainings([done], 1, 1, progress=False).wait()
     assert (tmp_path / "done" / "summary.json").exists()
 
-    endless = TrainingJob("endless", run_preset("smoke", ["train.max_steps=100000", "train.batch_size=2"]), store_dir, tmp_path / "endless")
+    endless = TrainingJob("endless", run_preset("smoke", ["train.max_steps=100000", "train.batch_size=2"]), small_store, tmp_path / "endless")
     background = BackgroundTrainings([endless], 1, 1, progress=False)
     background.stop()
     for child in multiprocessing.active_children():
@@ -99,20 +93,20 @@ def test_background_trainings_run_while_this_process_works_and_stop_ends_them(st
     assert not (tmp_path / "endless" / "summary.json").exists()
 
 
-def test_causalvad_beside_runs_the_scoring_on_the_spare_thread(store_dir, tmp_path):
+def test_causalvad_beside_runs_the_scoring_on_the_spare_thread(small_store, tmp_path):
     from causalvad.reproduce.pipeline import _causalvad_beside
 
     before = torch.get_num_threads()
     torch.set_num_threads(2)
     seen = []
     try:
-        _causalvad_beside([TrainingJob("c", _cfg(0), store_dir, tmp_path / "c")], jobs=2, threads=2,
+        _causalvad_beside([TrainingJob("c", _cfg(0), small_store, tmp_path / "c")], jobs=2, threads=2,
                           meanwhile=lambda: seen.append(torch.get_num_threads()), progress=False)
         assert seen == [1]  # the worker has the other thread
         assert torch.get_num_threads() == 2  # given back after
         assert (tmp_path / "c" / "summary.json").exists()
         with pytest.raises(ZeroDivisionError):  # a failing scoring stops the training and is raised
-            _causalvad_beside([TrainingJob("d", _cfg(1), store_dir, tmp_path / "d")], jobs=2, threads=2,
+            _causalvad_beside([TrainingJob("d", _cfg(1), small_store, tmp_path / "d")], jobs=2, threads=2,
                               meanwhile=lambda: 1 / 0, progress=False)
         assert torch.get_num_threads() == 2
     finally:

@@ -13,23 +13,18 @@ ROUTES = 4
 
 
 @pytest.fixture(scope="module")
-def world():
-    return dataclasses.replace(world_preset("smoke"), sensors=("raster",))
-
-
-@pytest.fixture(scope="module")
-def drives(world):
+def drives(raster_world):
     from causalvad.sim.drive import run_drive
 
-    return {p: run_drive(world, "val", p, routes=ROUTES, pdms_every_s=2.0) for p in ("expert", "constant-velocity", "always-brake")}
+    return {p: run_drive(raster_world, "val", p, routes=ROUTES, pdms_every_s=2.0) for p in ("expert", "constant-velocity", "always-brake")}
 
 
-def test_check_env(world):
+def test_check_env(raster_world):
     from gymnasium.utils.env_checker import check_env
 
     from causalvad.sim.env import DrivingEnv
 
-    env = DrivingEnv(world, "val", duration_s=20.0)
+    env = DrivingEnv(raster_world, "val", duration_s=20.0)
     check_env(env, skip_render_check=True)
     obs, info = env.reset(seed=3)
     assert env.observation_space.contains(obs)
@@ -56,20 +51,20 @@ def test_always_brake_makes_no_progress(drives):
     assert all(rec["end"] == "scenario_timeout" for rec in b["routes"])
 
 
-def test_same_seed_same_drive_json(world, drives):
+def test_same_seed_same_drive_json(raster_world, drives):
     from causalvad.sim.drive import run_drive
 
-    again = run_drive(world, "val", "constant-velocity", routes=ROUTES, pdms_every_s=2.0)
+    again = run_drive(raster_world, "val", "constant-velocity", routes=ROUTES, pdms_every_s=2.0)
     assert json.dumps(again, sort_keys=True) == json.dumps(drives["constant-velocity"], sort_keys=True)
 
 
-def test_reactive_followers_reproduce_the_log(world):
+def test_reactive_followers_reproduce_the_log(raster_world):
     """With the expert's log as the ego, the stepped IDM gives the logged followers back."""
     from causalvad.sim.reactive import ReactiveAgents
     from causalvad.sim.routes import draw_route
 
     for index in range(10):
-        route = draw_route(world, "val", index)
+        route = draw_route(raster_world, "val", index)
         log = route.sim
         followers = [i for i, sp in enumerate(log.tracks.specs) if sp.role == "follower"]
         if followers:
@@ -84,10 +79,10 @@ def test_reactive_followers_reproduce_the_log(world):
     np.testing.assert_allclose(agents.tracks.xy[followers, span], log.tracks.xy[followers, span], atol=1e-9)
 
 
-def test_reactive_expert_is_clean(world):
+def test_reactive_expert_is_clean(raster_world):
     from causalvad.sim.drive import run_drive
 
-    r = run_drive(world, "val", "expert", routes=2, reactive=True, pdms_every_s=0)
+    r = run_drive(raster_world, "val", "expert", routes=2, reactive=True, pdms_every_s=0)
     assert r["driving"]["driving_score"] >= 95 and r["reactive"] is True
 
 
@@ -104,15 +99,15 @@ def test_controller_tracks_a_plan():
         track(np.zeros((5, 2)), start, 10, 0.1)
 
 
-def test_bad_env_arguments(world):
+def test_bad_env_arguments(raster_world):
     from causalvad.config import ConfigError
     from causalvad.sim.env import DrivingEnv
 
     with pytest.raises(ValueError, match="replan_hz"):
-        DrivingEnv(world, "val", replan_hz=3)
+        DrivingEnv(raster_world, "val", replan_hz=3)
     with pytest.raises(ConfigError, match="nosuch"):
-        DrivingEnv(world, "nosuch")
-    env = DrivingEnv(world, "val")
+        DrivingEnv(raster_world, "nosuch")
+    env = DrivingEnv(raster_world, "val")
     env.reset(options={"route": 0, "duration_s": 20.0})
     with pytest.raises(ValueError, match="NaN"):
         env.step(np.full((6, 2), np.nan))
@@ -139,20 +134,20 @@ def test_drive_command_writes_json_and_video(tmp_path):
     assert main(["drive", "--checkpoint", "expert", "--data", str(data), "--out", str(tmp_path / "x.txt")]) == 1
 
 
-def test_observation_matches_the_world_frame_builder(world):
+def test_observation_matches_the_world_frame_builder(raster_world):
     """On the expert's log, the windowed render gives the stored sample's inputs (ego status,
     CAN bus, history, boxes, map) at a mid-route key frame and at the hand-over."""
     from causalvad.sim.observe import render_observation
     from causalvad.sim.routes import draw_route
     from causalvad.world.frames import build_frames
 
-    route = draw_route(world, "val", 1)
+    route = draw_route(raster_world, "val", 1)
     log = route.sim
     log_s = log.scene.route.project(log.ego.xy)[0]
     for k in (0, 7):
         step = route.start_step + 5 * k
-        ours = render_observation(log, log.ego, log.tracks, step, world, "val", "r", [1], k, log_s)
-        ref = build_frames(log, world, "val", 0, "r", k + 1, world.sensors, np.random.SeedSequence(0), first_frame=k)[-1]
+        ours = render_observation(log, log.ego, log.tracks, step, raster_world, "val", "r", [1], k, log_s)
+        ref = build_frames(log, raster_world, "val", 0, "r", k + 1, raster_world.sensors, np.random.SeedSequence(0), first_frame=k)[-1]
         for name in ("ego_status", "can_bus", "ego_history", "ego_pose", "boxes", "velocities", "labels", "map_polylines", "map_labels"):
             np.testing.assert_allclose(getattr(ours, name), getattr(ref, name), atol=1e-9, err_msg=name)
         assert ours.raster.shape == ref.raster.shape
