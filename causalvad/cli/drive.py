@@ -72,15 +72,17 @@ def register(sub) -> None:
 def _cmd_drive(args) -> int:
     from causalvad.eval.evaluate import parse_perturb  # heavy: torch, and the world's simulator (scipy, shapely)
     from causalvad.sim.drive import format_drive, run_drive, write_drive_json  # heavy: scipy, shapely
+    from causalvad.sim.highway.drive import parse_sim
     from causalvad.world.pairs_store import read_world_config  # heavy: scipy, shapely
 
     if not str(args.out).endswith(".json"):
         raise ValueError(f"--out {args.out}: expected a file name ending in .json")
+    env_id = parse_sim(args.sim) if args.sim else None  # a bad environment is named before anything is read
     world = read_world_config(args.data)
     perturb = parse_perturb(args.perturb)
     fit_named_baseline(args.checkpoint, args.data, args.seed)
-    if args.sim:
-        return _drive_highway(args, world, perturb)
+    if env_id is not None:
+        return _drive_highway(args, env_id, world, perturb)
     video_dir = Path(args.out).parent / (Path(args.out).stem + "_videos") if args.video > 0 else None
     result = run_drive(world, args.split, args.checkpoint, data_dir=args.data, routes=args.routes, reactive=args.reactive,
                        perturb=perturb, replan_hz=args.replan_hz, pdms_every_s=args.pdms_every, first_route=args.first_route,
@@ -98,12 +100,11 @@ def _cmd_drive(args) -> int:
     return 0
 
 
-def _drive_highway(args, world, perturb) -> int:
+def _drive_highway(args, env_id: str, world, perturb) -> int:
     """``drive --sim highway:ENV``: the episodes in highway-env (the [highway] extra)."""
     from causalvad.sim.drive import format_drive, write_drive_json  # heavy: as in _cmd_drive
-    from causalvad.sim.highway.drive import format_highway, parse_sim, run_highway_drive  # optional: highway-env
+    from causalvad.sim.highway.drive import format_highway, run_highway_drive  # optional: highway-env
 
-    env_id = parse_sim(args.sim)
     episodes = args.episodes if args.episodes is not None else args.routes
     video_dir = Path(args.out).parent / (Path(args.out).stem + "_videos") if args.video > 0 else None
     result = run_highway_drive(world, env_id, args.checkpoint, data_dir=args.data, episodes=episodes,

@@ -171,7 +171,7 @@ def test_highway_table_repeats_blind_planners_and_resumes_from_its_drives(world,
     """Rows per (env, perturbation, planner); always-brake reads no ego status, so its x0 row is its
     unperturbed drive; a second call reads every drive back, and a drive made for other episode
     seeds is driven again."""
-    from causalvad.sim.highway import drive as highway_drive
+    from causalvad.sim.highway import table as table_module
     from causalvad.sim.highway.table import highway_table
 
     planners = {"CV": [(0, "constant-velocity")], "brake": [(0, "always-brake")]}
@@ -185,12 +185,29 @@ def test_highway_table_repeats_blind_planners_and_resumes_from_its_drives(world,
         "CV-s0-merge-v0-none.json", "CV-s0-merge-v0-x0.json", "brake-s0-merge-v0-none.json"]
     assert out.with_suffix(".md").read_text().startswith("| env | ego velocity | planner | DS |")
 
-    real = highway_drive.run_highway_drive
-    monkeypatch.setattr(highway_drive, "run_highway_drive", lambda *a, **k: pytest.fail("drove although its DRIVE.json exists"))
+    real = table_module.run_highway_drive
+    monkeypatch.setattr(table_module, "run_highway_drive", lambda *a, **k: pytest.fail("drove although its DRIVE.json exists"))
     again = highway_table(planners, 1, out, envs=("merge-v0",), perturbs=(None, {"factor": 0.0}))
     assert json.dumps(again, sort_keys=True) == json.dumps(table, sort_keys=True)
 
     driven = []
-    monkeypatch.setattr(highway_drive, "run_highway_drive", lambda *a, **k: driven.append(k["first_episode"]) or real(*a, **k))
+    monkeypatch.setattr(table_module, "run_highway_drive", lambda *a, **k: driven.append(k["first_episode"]) or real(*a, **k))
     highway_table({"CV": [(0, "constant-velocity")]}, 1, out, envs=("merge-v0",), perturbs=(None,), first_episode=1)
     assert driven == [1]  # the cached drive holds episode 0, not 1
+
+
+def test_highway_envs_end_short_of_the_goal_is_no_arrival(world, monkeypatch):
+    """highway-env may end an episode as its own 'arrival' (its has_arrived reads the nearest lane)
+    with the car off its route: only the ego's progress along the route counts as arrival."""
+    ep = _episode("intersection-v1", world)
+    step = ep.env.step
+
+    def ends_now(action):
+        obs, reward, _, truncated, info = step(action)
+        return obs, reward, True, truncated, info
+
+    monkeypatch.setattr(ep.env, "step", ends_now)
+    ep.step(np.zeros((6, 2)))  # standing at the start: highway-env says the episode is over
+    rec = ep.record()
+    assert ep.ended == "env_terminated" and not rec["arrived"] and not rec["success"]
+    assert rec["progress_m"] < 5.0

@@ -20,7 +20,10 @@ Each ``step`` sets the plan on the ego (``vehicle.PlannedVehicle``) and runs hig
   one infraction per excursion; progress made meanwhile does not count towards RC.
 * route_deviation: the ego origin is more than ``DEVIATION_M`` (10 m) off the route: it ends.
 * scenario_timeout: standing (< 0.1 m/s) for ``BLOCKED_S`` (10 s): it ends.
-* goal: the route's goal is reached (``scenarios``); time_limit: the env's duration.
+* goal: the ego's own progress along its route reaches the route's goal (``scenarios``);
+  env_terminated: highway-env ended the episode short of that goal (its ``has_arrived`` reads
+  the nearest lane, whichever road the car is on, and some environments end off-road): no
+  arrival; time_limit: the env's duration.
 Route completion = on-road progress along the route / its length; ``sim.driving_score`` turns it
 and the infractions into DS, penalty and success.
 """
@@ -44,6 +47,9 @@ PLAN_LIMIT = 100.0  # m, as DrivingEnv clips a plan
 # gaps of up to 0.6 m its own IDM cars cut across): a corner counts as off-road once it is
 # more than this outside every lane.
 OFF_ROAD_MARGIN_M = 0.75
+# highway-env ends the intersection at its own goal with the box centre, 0.5 m ahead of our
+# origin: so near our goal, its end is the arrival.
+GOAL_TOLERANCE_M = 1.0
 
 
 def maneuver_of(route) -> str:
@@ -119,9 +125,9 @@ class HighwayEpisode:
             self.observer.record_ego(t, self.state)
             self._monitor(self.state, t)
             if self.ended is None and terminated:
-                # highway-env's own end without a crash is its arrival (intersection: 25 m into
-                # the exit at the box centre, 0.5 m ahead of our origin; merge: x > 370 m)
-                self.ended = "goal"
+                # highway-env's own end without a crash counts as arrival only where our route
+                # progress is at the goal (intersection: 25 m into the exit at the box centre)
+                self.ended = "goal" if self.s_max >= self.route.goal_s - GOAL_TOLERANCE_M else "env_terminated"
             if self.ended is None and self.step_index >= self.limit_steps:
                 self.ended = "time_limit"
             if self.ended is not None:
