@@ -190,7 +190,13 @@ def expert_plan(route, ego: EgoTrack, tracks, step: int) -> np.ndarray:
     k0 = step - 1
     replay = EgoTrack(ego.xy[k0:step + 1].copy(), ego.yaw[k0:step + 1].copy(), ego.speed[k0:step + 1].copy(),
                       ego.accel[k0:step + 1].copy(), ego.yaw_rate[k0:step + 1].copy())
-    drive = simulate_expert(scene.route, window(tracks, k0, k0 + steps), steps, scene.dt, scene.cruise, float(ego.speed[k0]),
+    # The expert plans among the agents it drove among when its log was made: ``world.simulate``
+    # runs it before the followers, which then follow it. A follower replaying its log closes in
+    # on an ego that runs behind that log, and the expert's look-ahead (an agent inside its
+    # corridor within 2 s) would take it for an obstacle ahead: it brakes, the gap closes faster,
+    # it stops and the replayed follower drives into it.
+    seen = tracks.select(np.array([sp.role != "follower" for sp in tracks.specs], bool)) if len(tracks.labels) else tracks
+    drive = simulate_expert(scene.route, window(seen, k0, k0 + steps), steps, scene.dt, scene.cruise, float(ego.speed[k0]),
                             0.0, cone_positions(scene.specs), replay=replay, replay_steps=1)
     frame = EgoFrame(ego.xy[step], ego.yaw[step])
     return frame.points(drive.xy[1 + per * np.arange(1, FUTURE_STEPS + 1)])
