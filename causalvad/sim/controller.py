@@ -97,8 +97,15 @@ class PlanTracker:
         return float(self.s_knots[-1] + self.seg_speed[-1] * (t - self.times[-1]))
 
     def v_ref(self, t: float) -> float:
-        k = int(np.clip(np.floor(t / STEP_S), 0, FUTURE_STEPS - 1))
-        return float(self.seg_speed[k])
+        """The plan's speed at ``t``: each segment's mean speed held at its middle (0.25, 0.75,
+        ... 2.75 s), linear between, the first slope extended back to t=0, the last speed kept
+        after 2.75 s. A segment's mean held over the whole segment would lag the plan by a
+        quarter step and hide its acceleration from the feed-forward."""
+        mid = self.times[:-1] + STEP_S / 2
+        if t <= mid[0]:
+            slope = (self.seg_speed[1] - self.seg_speed[0]) / STEP_S
+            return float(max(0.0, self.seg_speed[0] + slope * (t - mid[0])))
+        return float(np.interp(t, mid, self.seg_speed))
 
     def point_at(self, s: float) -> np.ndarray:
         if len(self.path) < 2 or s >= self.path_s[-1]:
@@ -124,7 +131,7 @@ class PlanTracker:
         """(acceleration m/s^2, steering rad) at ``t`` s after the plan was made."""
         s_ego = self.project(state.xy)
         v_ref = self.v_ref(t)
-        dv_ff = (self.v_ref(t + dt) - v_ref) / dt if t + dt < self.times[-1] else 0.0
+        dv_ff = (self.v_ref(t + dt) - v_ref) / dt
         accel = dv_ff + K_V * (v_ref - state.speed) + K_S * (self.s_ref(t) - s_ego)
         if v_ref < 0.05 and self.s_ref(t + 1.0) - s_ego < 0.2 and state.speed < 0.5:
             accel = min(accel, -state.speed / dt)  # the plan stands here: come to a full stop, not a creep
