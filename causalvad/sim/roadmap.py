@@ -6,9 +6,17 @@ per direction, ``LANE_WIDTH`` wide, between curbs ``HALF_WIDTH`` from its centre
 * drivable area: every centre line buffered by ``HALF_WIDTH`` with flat ends, plus at a junction
   the curb fillets between adjacent arms (the 3 m by 3 m corner squares of the junction box minus
   the curb's quarter circle). Parked cars stand beyond the curb: outside it.
-* lanes: the four 3.5 m strips of each road centre line (a junction arm's strips stop at the
-  junction box: like nuPlan's lane connectors, the box belongs to no single lane).
+* lanes: the four 3.5 m strips of each road centre line; a junction arm's strips stop at the
+  junction box, which belongs to no lane here (nuPlan's lane connectors do cover a junction:
+  a box corner there counts towards no lane, so ``multiple_lanes`` is never set in the box).
+  The two strips right of a centre line run along it, the two left of it against it
+  (``lane_heading``).
 * intersection: the 20 m x 20 m junction box (NAVSIM's INTERSECTION layer, read by TTC).
+
+``outside_lanes`` and ``wrong_direction`` answer Bench2Drive's outside-route-lanes test for
+the ego's box centre: beyond ``margin`` m outside the drivable area (a lane's half width plus
+the margin from its centre line), and in a lane (outside the junction box) whose direction is
+more than a given angle from the ego's heading.
 
 ``ego_areas`` answers, for ego box corners (..., 4, 2), what NAVSIM's ``_calculate_ego_area``
 answers: in multiple lanes, in non-drivable area, and whether the rear axle is in the box.
@@ -40,8 +48,8 @@ class RoadGeometry:
             c = np.asarray(road.junction, float)
             self.junction = shapely.box(c[0] - JUNCTION_HALF, c[1] - JUNCTION_HALF, c[0] + JUNCTION_HALF, c[1] + JUNCTION_HALF)
         pieces, self.lanes = [], []
-        for line in road.centrelines:
-            centre = Path(np.asarray(line, float))
+        self.centres = [Path(np.asarray(line, float)) for line in road.centrelines]
+        for centre in self.centres:
             pieces.append(_strip(centre, -HALF_WIDTH, HALF_WIDTH))
             for d0, d1 in zip(_LANE_EDGES[:-1], _LANE_EDGES[1:]):
                 lane = _strip(centre, d0, d1)
@@ -64,6 +72,38 @@ class RoadGeometry:
         flat = xy.reshape(-1, 2)
         inside = shapely.intersects_xy(self.drivable, flat[:, 0], flat[:, 1])
         return inside.reshape(xy.shape[:-1])
+
+    def outside_lanes(self, xy: np.ndarray, margin: float) -> np.ndarray:
+        """(...,2) global points -> (...) bool: farther than ``margin`` m from the drivable area."""
+        xy = np.asarray(xy, float)
+        flat = xy.reshape(-1, 2)
+        dist = shapely.distance(self.drivable, shapely.points(flat))
+        return (dist > margin).reshape(xy.shape[:-1])
+
+    def lane_heading(self, xy) -> float | None:
+        """Direction (rad) of the lane holding the global point ``xy`` (2,), or None in the
+        junction box or off every lane strip. Right of a centre line: along it; left: against."""
+        xy = np.asarray(xy, float)
+        if self.junction is not None and shapely.intersects_xy(self.junction, xy[0], xy[1]):
+            return None
+        best = None
+        for centre in self.centres:
+            s, d = centre.project(xy)
+            s, d = float(s), float(d)
+            if not (0.0 <= s <= centre.length and abs(d) <= HALF_WIDTH):
+                continue
+            if best is None or abs(d) < best[0]:
+                heading = float(np.interp(s, centre.s, centre.heading))
+                best = (abs(d), heading if d <= 0.0 else heading + np.pi)
+        return None if best is None else best[1]
+
+    def wrong_direction(self, xy, yaw: float, max_deg: float) -> bool:
+        """The ego at ``xy`` heading ``yaw`` drives in a lane more than ``max_deg`` off its direction."""
+        lane = self.lane_heading(xy)
+        if lane is None:
+            return False
+        diff = abs(np.degrees(np.angle(np.exp(1j * (float(yaw) - lane)))))
+        return bool(diff > max_deg)
 
     def ego_areas(self, corners: np.ndarray, rear_axle: np.ndarray) -> dict:
         """corners (T,4,2), rear_axle (T,2) -> dict of (T,) bool: multiple_lanes, non_drivable,
