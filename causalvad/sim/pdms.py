@@ -3,11 +3,18 @@
     PDMS = NC x DAC x (5 TTC + 5 EP + 2 C) / 12
 
 computed on a rollout of T+1 states at ``dt`` (NAVSIM: 4 s at 10 Hz, 41 states) in which the
-agents replay their logged tracks (non-reactive). Definitions follow NAVSIM's ``PDMScorer``
-(v1, the PDMS the paper reports; driving-direction compliance has weight 0 and is left out):
+agents replay their logged tracks (non-reactive). The formula and the sub-scores below are
+NAVSIM's ``PDMScorer`` (v1, the PDMS the paper reports; driving-direction compliance has weight
+0 and is left out); what is fed to them follows the ``PdmsRules`` given (``sim.profile``:
+``navsim-v1`` by default, the comfort's lateral acceleration 0 as NAVSIM's simulated states
+carry it, the stopped-track speed read at the rollout's first frame; the ego box VAD's or
+NAVSIM's). Where the world differs from NAVSIM's inputs (the plan horizon, the junction's
+lanes, the controller) is listed in docs/closed_loop_rules.md.
 
 NC, no at-fault collisions, in {0, 0.5, 1}: at each step every agent touching the ego box is
-  classified (``collisions.collision_type``); an at-fault contact scores 0 with an agent and 0.5
+  classified (``collisions.collision_type``; the agent's speed read at the rollout's first
+  frame, as NAVSIM's ``unique_objects`` keep it, or with ``stopped_track_speed="contact"`` at the
+  contact step); an at-fault contact scores 0 with an agent and 0.5
   with a static object (barrier, cone); NC is the minimum over contacts. A contact that is not
   at fault puts that agent on an ignore list for the later steps (of NC, not of TTC).
 DAC, drivable-area compliance, in {0, 1}: 0 when at some step a box corner leaves the drivable
@@ -40,6 +47,7 @@ from scipy.signal import savgol_filter
 
 from causalvad.geometry import box_corners
 from causalvad.sim.collisions import at_fault, collision_type, contacts, ego_centre, ego_corners, is_ahead, is_behind, object_kind
+from causalvad.sim.profile import PdmsRules, pdms_rules
 from causalvad.sim.roadmap import RoadGeometry
 from causalvad.world.paths import Path
 
@@ -99,17 +107,20 @@ class Agents:
         return Agents(self.xy[:, idx], self.yaw[:, idx], self.speed[:, idx], self.size, self.labels)
 
 
-def no_at_fault_collisions(roll: Rollout, agents: Agents, areas: dict) -> tuple[float, float | None, list]:
+def no_at_fault_collisions(roll: Rollout, agents: Agents, areas: dict, rules: PdmsRules | None = None
+                           ) -> tuple[float, float | None, list]:
     """-> (NC, time of the first at-fault contact in s or None, contact records)."""
+    rules = pdms_rules(rules)
     n = len(roll.xy)
     ag = agents.padded(n)
     ignored: set[int] = set()
     score, first, records = 1.0, None, []
-    for t, a in contacts(roll.xy, roll.yaw, ag.xy, ag.yaw, ag.size):
+    for t, a in contacts(roll.xy, roll.yaw, ag.xy, ag.yaw, ag.size, rules.box):
         if a in ignored:
             continue
+        speed = ag.speed[a, 0] if rules.stopped_track_speed == "first_frame" else ag.speed[a, t]
         kind = collision_type(roll.xy[t], roll.yaw[t], roll.speed[t], ag.xy[a, t], ag.yaw[a, t], ag.size[a],
-                              ag.speed[a, t], ag.labels[a])
+                              speed, ag.labels[a], rules.box)
         fault = at_fault(kind, areas["multiple_lanes"][t] or areas["non_drivable"][t])
         records.append({"step": int(t), "agent": int(a), "type": kind, "at_fault": bool(fault), "object": object_kind(ag.labels[a])})
         if fault:
@@ -124,13 +135,14 @@ def drivable_area_compliance(areas: dict) -> float:
     return 0.0 if areas["non_drivable"].any() else 1.0
 
 
-def time_to_collision(roll: Rollout, agents: Agents, areas: dict) -> tuple[float, float | None]:
-    """-> (TTC score, time of the first violation in s or None)."""
+def time_to_collision(roll: Rollout, agents: Agents, areas: dict, box: tuple | None = None) -> tuple[float, float | None]:
+    """-> (TTC score, time of the first violation in s or None). ``box``: the ego box
+    (length, width, centre ahead; default VAD's)."""
     n = len(roll.xy)
     ag = agents.padded(n + max(TTC_OFFSETS))
     if len(ag.labels) == 0:
         return 1.0, None
-    corners = ego_corners(roll.xy, roll.yaw)  # (n,4,2)
+    corners = ego_corners(roll.xy, roll.yaw, box)  # (n,4,2)
     heading = np.stack([np.cos(roll.yaw), np.sin(roll.yaw)], axis=-1)
     ignored: set[int] = set()
     reach = np.hypot(ag.size[:, 0], ag.size[:, 1]) / 2 + 3.0
@@ -160,9 +172,9 @@ def time_to_collision(roll: Rollout, agents: Agents, areas: dict) -> tuple[float
     return 1.0, None
 
 
-def route_progress(roll: Rollout, route: Path) -> float:
+def route_progress(roll: Rollout, route: Path, box: tuple | None = None) -> float:
     """Progress (m, >= 0) of the box centre along ``route`` from the first to the last state."""
-    centre = ego_centre(roll.xy[[0, -1]], roll.yaw[[0, -1]])
+    centre = ego_centre(roll.xy[[0, -1]], roll.yaw[[0, -1]], box)
     s, _ = route.project(centre)
     return float(max(0.0, s[1] - s[0]))
 
@@ -203,23 +215,28 @@ def comfort(roll: Rollout) -> tuple[float, dict]:
     return float(all(ok.values())), ok
 
 
-def multiplier_of(roll: Rollout, agents: Agents, road: RoadGeometry) -> float:
+def multiplier_of(roll: Rollout, agents: Agents, road: RoadGeometry, rules: PdmsRules | None = None) -> float:
     """NC x DAC of a rollout (what EP's normalisation weighs the reference's progress by)."""
-    areas = road.ego_areas(ego_corners(roll.xy, roll.yaw), roll.xy)
-    return no_at_fault_collisions(roll, agents, areas)[0] * drivable_area_compliance(areas)
+    rules = pdms_rules(rules)
+    areas = road.ego_areas(ego_corners(roll.xy, roll.yaw, rules.box), roll.xy)
+    return no_at_fault_collisions(roll, agents, areas, rules)[0] * drivable_area_compliance(areas)
 
 
-def pdm_score(roll: Rollout, agents: Agents, road: RoadGeometry, route: Path, reference: Rollout) -> dict:
-    """Every sub-score and the PDMS of ``roll`` against the reference rollout (same start)."""
+def pdm_score(roll: Rollout, agents: Agents, road: RoadGeometry, route: Path, reference: Rollout,
+              rules: PdmsRules | str | None = None) -> dict:
+    """Every sub-score and the PDMS of ``roll`` against the reference rollout (same start), the
+    inputs read as ``rules`` says (default ``navsim-v1``; the rollouts' ``lat_accel`` is the
+    caller's: ``pdms_frames.rollout_of``)."""
+    rules = pdms_rules(rules)
     roll.check("pdm_score rollout")
     reference.check("pdm_score reference rollout")
-    areas = road.ego_areas(ego_corners(roll.xy, roll.yaw), roll.xy)
-    nc, nc_time, records = no_at_fault_collisions(roll, agents, areas)
+    areas = road.ego_areas(ego_corners(roll.xy, roll.yaw, rules.box), roll.xy)
+    nc, nc_time, records = no_at_fault_collisions(roll, agents, areas, rules)
     dac = drivable_area_compliance(areas)
-    ttc, ttc_time = time_to_collision(roll, agents, areas)
-    raw = route_progress(roll, route)
-    ref_raw = route_progress(reference, route)
-    ep = ego_progress(raw, nc * dac, ref_raw, multiplier_of(reference, agents, road))
+    ttc, ttc_time = time_to_collision(roll, agents, areas, rules.box)
+    raw = route_progress(roll, route, rules.box)
+    ref_raw = route_progress(reference, route, rules.box)
+    ep = ego_progress(raw, nc * dac, ref_raw, multiplier_of(reference, agents, road, rules))
     c, comfort_ok = comfort(roll)
     weighted = (WEIGHTS["ttc"] * ttc + WEIGHTS["ep"] * ep + WEIGHTS["comfort"] * c) / sum(WEIGHTS.values())
     return {"pdms": float(nc * dac * weighted), "nc": nc, "dac": dac, "ttc": ttc, "ep": ep, "comfort": c,
