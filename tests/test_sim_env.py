@@ -53,7 +53,7 @@ def test_always_brake_makes_no_progress(drives):
     assert b["driving"]["route_completion"] < 0.05
     # EP counts the braking distance (about 6 m from 10 m/s) against the expert's ~40 m in 4 s.
     assert b["pdms"]["ep"] < 0.25
-    assert all(rec["end"] == "scenario_timeout" for rec in b["routes"])
+    assert all(rec["end"] == "vehicle_blocked" for rec in b["routes"])  # bench2drive: 60 s standing, unpenalised
 
 
 def test_same_seed_same_drive_json(world, drives):

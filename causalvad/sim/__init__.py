@@ -5,7 +5,8 @@
   observe.py       the observation: world.frames.build_frames on windowed simulated arrays
   controller.py    pure pursuit + speed loop on the world's kinematic bicycle (10 Hz)
   reactive.py      the world's IDM stepped against the simulated ego (reactive mode)
-  infractions.py   collisions (NAVSIM's at-fault rule), off-road, route deviation, blocking
+  profile.py       metric profiles: DrivingRules (bench2drive | legacy), PdmsRules (navsim-v1 | legacy)
+  infractions.py   collisions, off-road / wrong direction, route deviation, blocking, the route clock
   roadmap.py       drivable area, lanes and junction box for the metrics
   collisions.py    ego box, contacts, nuPlan collision types
   pdms.py          NAVSIM's PDM score of one rollout (pure)

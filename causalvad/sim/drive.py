@@ -1,10 +1,12 @@
 """`causalvad drive`: drive a planner over a split's routes, score DS / SR and PDMS -> DRIVE.json.
 
-DRIVE.json: {planner, planner_record, split, reactive, perturb, replan_hz, world_seed, routes:
-[per route: name, index, road_type, maneuver, abilities, duration_s, length_m, end, end_time_s,
-rc, ds, penalty, success, infractions [{kind, time_s, xy, ...}], contacts, pdms {mean
-sub-scores, num_frames}], driving (``driving_score.aggregate``), pdms
-(``pdms.aggregate_pdms`` over every scored frame), planner_batch, inertia (when run)}. Nothing
+DRIVE.json: {planner, planner_record, split, reactive, perturb, replan_hz, world_seed, profile
+(the driving and PDMS rules, every field: ``profile.profile_record``; a file without it was
+scored by the ``legacy`` rules), routes: [per route: name, index, road_type, maneuver,
+abilities, duration_s, length_m, end, end_time_s, rc, ds, penalty, success, outside_share
+(not under legacy), infractions [{kind, time_s, xy, ...}], contacts, pdms {mean sub-scores,
+num_frames}], driving (``driving_score.aggregate``), pdms (``pdms.aggregate_pdms`` over every
+scored frame), planner_batch, inertia (when run)}. Nothing
 in it depends on the wall clock or on ``--batch`` (the routes in flight, ``sim.vector``): the same
 command gives the same bytes.
 """
@@ -57,8 +59,12 @@ def drive_route(env, planner, route) -> dict:
 def run_drive(world, split: str, planner_spec, data_dir=None, routes: int = 10, reactive: bool = False,
               perturb: dict | None = None, replan_hz: float = 2.0, pdms_every_s: float = 2.0, first_route: int = 0,
               video: int = 0, video_dir=None, progress: bool = False, duration_s=None, seed: int = 0,
-              batch: int = 8, planner_batch: int | None = None, workers: int = 1) -> dict:
+              batch: int = 8, planner_batch: int | None = None, workers: int = 1, profile=None, pdms_profile=None) -> dict:
     """Everything DRIVE.json holds (see the module doc).
+
+    ``profile``: the driving rules (``profile.DrivingRules`` or a preset name: bench2drive, the
+    default, or legacy); ``pdms_profile``: the PDMS rules (navsim-v1, the default,
+    navsim-v1-box or legacy).
 
     ``planner_spec``: a ``--checkpoint`` spec, or a planner object with ``plan_batch`` (then
     ``perturb`` and ``seed`` are the caller's business). ``batch``: routes in flight
@@ -68,6 +74,7 @@ def run_drive(world, split: str, planner_spec, data_dir=None, routes: int = 10, 
     ``workers`` > 1: routes sharded over that many processes (``sim.workers``; a spec only).
     """
     from causalvad.sim.planners import PLANNER_BATCH, make_planner
+    from causalvad.sim.profile import driving_rules, pdms_rules, profile_record
     from causalvad.sim.routes import draw_route
     from causalvad.sim.vector import drive_many
 
@@ -76,6 +83,7 @@ def run_drive(world, split: str, planner_spec, data_dir=None, routes: int = 10, 
     if workers < 1:
         raise ValueError(f"--workers {workers}: expected at least 1")
     planner_batch = PLANNER_BATCH if planner_batch is None else int(planner_batch)
+    rules, prules = driving_rules(profile), pdms_rules(pdms_profile)
     if isinstance(planner_spec, str) or isinstance(planner_spec, Path):
         planner_spec = str(planner_spec)
         if perturb and planner_spec in ("expert", "always-brake"):
@@ -99,7 +107,7 @@ def run_drive(world, split: str, planner_spec, data_dir=None, routes: int = 10, 
 
     indices = list(range(first_route, first_route + routes))
     options = dict(reactive=reactive, replan_hz=replan_hz, duration_s=duration_s, pdms_every_s=pdms_every_s, batch=batch,
-                   planner_batch=planner_batch)
+                   planner_batch=planner_batch, pdms_rules=prules)
     if workers > 1:
         if not isinstance(planner_spec, str):
             raise ValueError("workers > 1 needs a planner spec (each worker loads its own planner), not a planner object")
@@ -108,7 +116,7 @@ def run_drive(world, split: str, planner_spec, data_dir=None, routes: int = 10, 
         from causalvad.sim.workers import drive_sharded, shard_jobs
 
         base = {"world": world, "split": split, "spec": planner_spec, "data_dir": data_dir, "perturb": perturb, "seed": seed,
-                "duration_s": duration_s, "video": video, "video_dir": video_dir, "options": options}
+                "duration_s": duration_s, "video": video, "video_dir": video_dir, "options": options, "rules": rules}
         jobs = shard_jobs(base, indices, workers, max(1, torch.get_num_threads() // workers))
         done, videos = [], {}
         for position, rec, frames in drive_sharded(jobs, workers):
@@ -118,7 +126,7 @@ def run_drive(world, split: str, planner_spec, data_dir=None, routes: int = 10, 
         if bar is not None:
             bar.update(routes)
     else:
-        makers = [lambda i=i: draw_route(world, split, i, duration_s) for i in indices]
+        makers = [lambda i=i: draw_route(world, split, i, duration_s, rules=rules) for i in indices]
         done = drive_many(world, split, planner, makers, on_done=on_done, progress=bar, **options)
     if bar is not None:
         bar.close()
@@ -132,8 +140,8 @@ def run_drive(world, split: str, planner_spec, data_dir=None, routes: int = 10, 
     return round_floats({
         "planner": name, "planner_record": record, "split": split, "reactive": bool(reactive),
         "perturb": perturb, "replan_hz": replan_hz, "world_seed": world.seed, "pdms_every_s": pdms_every_s,
-        "planner_batch": planner_batch,
-        "routes": records, "driving": aggregate(records, ABILITIES), "pdms": aggregate_pdms(all_frames),
+        "planner_batch": planner_batch, "profile": profile_record(rules, prules),
+        "routes": records, "driving": aggregate(records, ABILITIES, rules), "pdms": aggregate_pdms(all_frames),
     })
 
 
@@ -145,9 +153,12 @@ def write_drive_json(path, result: dict) -> None:
 
 def format_drive(result: dict) -> str:
     """The printed summary of one DRIVE.json (the world's closed loop or highway-env's)."""
+    from causalvad.sim.profile import profile_names
+
     d, p = result["driving"], result["pdms"]
     lines = [f"closed loop: {result['planner']} on {result['split']} ({d['num_routes']} routes, "
-             f"{'reactive' if result['reactive'] else 'non-reactive'}, perturb {result['perturb']})",
+             f"{'reactive' if result['reactive'] else 'non-reactive'}, perturb {result['perturb']}"
+             + (", rules {} / PDMS {}".format(*profile_names(result)) if "profile" in result else "") + ")",
              f"  DS {d['driving_score']:.2f}  RC {d['route_completion']:.3f}  SR {d['success_rate']:.3f}  "
              f"infractions/route " + ", ".join(f"{k} {v:.2f}" for k, v in d["infractions_per_route"].items() if v)]
     if p.get("num_frames"):

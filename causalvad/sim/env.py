@@ -24,8 +24,10 @@ Observation space (a gymnasium ``Dict`` of what a planner reads, float64 unless 
 Action space: Box(-PLAN_LIMIT, PLAN_LIMIT, (6,2), float32).
 Reward: the progress (m) made along the route on the road during the step (a plain, documented
   signal; the metrics are ``sim.driving_score`` and ``sim.pdms``, not the return).
-Termination: goal reached, route deviation or scenario timeout (``info["end"]``); truncation at
-  the route's time limit (``routes.TIME_SLACK_S`` past the expert's arrival).
+Termination: goal reached, route deviation, blocking or the route clock (``info["end"]``, the
+  route's ``DrivingRules``: ``sim.profile``); truncation at the route's ``limit_step``: the
+  legacy time limit (``time_limit``, ``routes.TIME_SLACK_S`` past the expert's arrival) or,
+  under bench2drive, the end of the simulated log (``log_end``).
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ from causalvad.geometry import FUTURE_STEPS, HISTORY_STEPS
 from causalvad.sim.controller import EgoState, PlanTracker, bicycle_step, check_plan
 from causalvad.sim.infractions import InfractionMonitor
 from causalvad.sim.observe import render_observation
+from causalvad.sim.profile import driving_rules
 from causalvad.sim.reactive import ReactiveAgents
 from causalvad.sim.roadmap import RoadGeometry
 from causalvad.sim.routes import Route, draw_route
@@ -53,7 +56,7 @@ class DrivingEnv(gym.Env):
     metadata = {"render_modes": []}
 
     def __init__(self, world: WorldConfig, split: str = "val", reactive: bool = False, replan_hz: float = 2.0,
-                 duration_s=None):
+                 duration_s=None, rules=None):
         super().__init__()
         world.validate()
         self.world = world
@@ -64,6 +67,7 @@ class DrivingEnv(gym.Env):
             raise ValueError(f"replan_hz={replan_hz}: must divide the world's sim_hz={world.sim_hz} (e.g. 2, 5, 10)")
         self.steps_per_replan = int(round(per_replan))
         self.duration_s = duration_s
+        self.rules = driving_rules(rules)  # for the routes reset() draws; a given route brings its own
         self.observation_space = self._observation_space()
         self.action_space = spaces.Box(-PLAN_LIMIT, PLAN_LIMIT, shape=(FUTURE_STEPS, 2), dtype=np.float32)
         self.route: Route | None = None
@@ -102,7 +106,7 @@ class DrivingEnv(gym.Env):
         else:
             index = options.get("route")
             index = int(self.np_random.integers(0, ROUTE_POOL)) if index is None else int(index)
-            route = draw_route(self.world, split, index, options.get("duration_s", self.duration_s))
+            route = draw_route(self.world, split, index, options.get("duration_s", self.duration_s), rules=self.rules)
         self._start(route)
         sample = self._render()
         return self.observation_of(sample), self._info(sample, [])
@@ -171,7 +175,7 @@ class DrivingEnv(gym.Env):
         terminated = self.monitor.ended is not None
         truncated = not terminated and self.step_index >= self.route.limit_step
         if terminated or truncated:
-            self.end = self.monitor.ended or "time_limit"
+            self.end = self.monitor.ended or ("time_limit" if self.route.rules.time_limit == "expert_arrival" else "log_end")
         sample = self._render()
         reward = float(self.monitor.on_road_progress - before)
         return self.observation_of(sample), reward, terminated, truncated, self._info(sample, new)

@@ -47,19 +47,23 @@ def route_record(env, route, info: dict) -> dict:
     from causalvad.sim.driving_score import route_score
 
     mon = env.monitor
-    score = route_score(mon.route_completion, mon.infractions)
+    legacy = route.rules.off_road == "box_corner"  # legacy records keep their old fields only
+    score = route_score(mon.route_completion, mon.infractions, 0.0 if legacy else mon.outside_share)
     lat = route.sim.scene.latents
+    extra = {} if legacy else {"outside_share": mon.outside_share}
     return {"name": route.name, "index": route.index, "road_type": lat.road_type, "maneuver": lat.maneuver,
             "abilities": list(route.abilities), "duration_s": route.duration_s, "length_m": route.length_m,
-            "end": info["end"], "end_time_s": info["time_s"], **score, "infractions": mon.infractions,
+            "end": info["end"], "end_time_s": info["time_s"], **score, **extra, "infractions": mon.infractions,
             "contacts": mon.contacts}
 
 
 def drive_many(world, split: str, planner, routes: list, reactive: bool = False, replan_hz: float = 2.0,
                duration_s=None, pdms_every_s: float = 2.0, batch: int = 8, planner_batch: int = PLANNER_BATCH,
-               on_done=None, progress=None) -> list[tuple[dict, list]]:
+               on_done=None, progress=None, pdms_rules=None) -> list[tuple[dict, list]]:
     """Drive ``routes`` (``Route`` objects, or callables ``() -> Route`` drawn when a slot frees)
-    closed loop -> [(record, PDMS frame records)] in their order.
+    closed loop -> [(record, PDMS frame records)] in their order. Each route is driven and
+    scored under its own ``rules``; the PDMS frames under ``pdms_rules`` (``profile.PdmsRules``
+    or a preset name; default ``navsim-v1``).
 
     ``on_done(position, env, record)`` runs when a route ends, before its env is reused (videos,
     the inertia test's speed trace); ``progress``: a tqdm-like object, ``update(1)`` per route.
@@ -97,7 +101,7 @@ def drive_many(world, split: str, planner, routes: list, reactive: bool = False,
         plans, states = planner.plan_batch(queries, planner_batch)
         for (run, k), plan, state in zip(owners, plans, states):
             if k is not None:
-                run.scored[k] = score_frame(run.route, k, plan, run.env.road)
+                run.scored[k] = score_frame(run.route, k, plan, run.env.road, pdms_rules)
                 continue
             run.state = state
             _, _, terminated, truncated, run.info = run.env.step(plan)
@@ -115,7 +119,7 @@ def drive_many(world, split: str, planner, routes: list, reactive: bool = False,
 
 
 def pdms_many(world, split: str, planner, routes: list, perturbs: dict, every_s: float = 2.0, batch: int = 8,
-              planner_batch: int = PLANNER_BATCH, progress=None) -> dict[str, list[dict]]:
+              planner_batch: int = PLANNER_BATCH, progress=None, pdms_rules=None) -> dict[str, list[dict]]:
     """NAVSIM's PDMS alone (no closed loop) on the key frames of ``routes`` under each
     ``perturbs`` entry ({label: perturb dict or None}, set as ``planner.perturb``) ->
     {label: [frame record, in route then frame order]}. Each frame is rendered once; ``batch``
@@ -136,7 +140,7 @@ def pdms_many(world, split: str, planner, routes: list, perturbs: dict, every_s:
             elif perturb:
                 raise ValueError(f"perturbation {label!r}: {type(planner).__name__} reads no ego status")
             plans, _ = planner.plan_batch(queries, planner_batch)
-            out[label] += [score_frame(group[g], k, plan, roads[g]) for (g, k, _), plan in zip(frames, plans)]
+            out[label] += [score_frame(group[g], k, plan, roads[g], pdms_rules) for (g, k, _), plan in zip(frames, plans)]
         if progress is not None:
             progress.update(len(group))
     if hasattr(planner, "perturb"):

@@ -13,7 +13,7 @@ from __future__ import annotations
 def drive_shard(job: dict) -> list[tuple[int, dict, list]]:
     """One worker's routes -> [(position, record, PDMS frames)]. ``job``: world, split, spec,
     data_dir, perturb, seed, indices [(position, route index)], duration_s, threads, video,
-    video_dir, and ``drive_many`` keyword arguments under 'options'."""
+    video_dir, rules (the driving profile), and ``drive_many`` keyword arguments under 'options'."""
     from pathlib import Path
 
     import torch
@@ -26,7 +26,7 @@ def drive_shard(job: dict) -> list[tuple[int, dict, list]]:
     world, split = job["world"], job["split"]
     planner, _ = make_planner(job["spec"], job["data_dir"], None, perturb=job["perturb"], seed=job["seed"])
     positions = [p for p, _ in job["indices"]]
-    makers = [lambda i=i: draw_route(world, split, i, job["duration_s"]) for _, i in job["indices"]]
+    makers = [lambda i=i: draw_route(world, split, i, job["duration_s"], rules=job.get("rules")) for _, i in job["indices"]]
     videos: dict[int, str] = {}
 
     def on_done(local, env, rec):
