@@ -42,6 +42,10 @@ def add_sim_commands(sub) -> None:
     p.add_argument("--planner-batch", type=int, default=None, metavar="N",
                    help="live slots per planner forward (default 1: each observation alone, the serial path's bytes; "
                         "more pays where a forward is cheap per sample, e.g. a GPU); recorded in DRIVE.json")
+    p.add_argument("--profile", default="bench2drive", choices=("bench2drive", "legacy"),
+                   help="rules of DS / RC / SR (sim.profile; legacy: the rules before profiles); recorded in DRIVE.json")
+    p.add_argument("--pdms-profile", default="navsim-v1", choices=("navsim-v1", "navsim-v1-box", "legacy"),
+                   help="PDMS inputs (navsim-v1-box: NAVSIM's 5.18 x 2.30 m ego box); recorded in DRIVE.json")
     p.add_argument("--out", required=True, help="DRIVE.json")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(handler=_cmd_drive)
@@ -108,7 +112,8 @@ def _cmd_drive(args) -> int:
     result = run_drive(world, args.split, args.checkpoint, data_dir=args.data, routes=args.routes, reactive=args.reactive,
                        perturb=perturb, replan_hz=args.replan_hz, pdms_every_s=args.pdms_every, first_route=args.first_route,
                        video=args.video, video_dir=video_dir, progress=not args.quiet, duration_s=args.duration, seed=args.seed,
-                       batch=args.batch, planner_batch=args.planner_batch, workers=args.workers)
+                       batch=args.batch, planner_batch=args.planner_batch, workers=args.workers, profile=args.profile,
+                       pdms_profile=args.pdms_profile)
     if args.inertia > 0:
         from causalvad.sim.inertia import run_inertia
 
