@@ -216,3 +216,14 @@ def test_presets_and_clear_errors():
         driving_rules(DrivingRules(collisions="sometimes"))
     with pytest.raises(ConfigError, match="blocked_s=0"):
         driving_rules(DrivingRules(blocked_s=0))
+
+
+def test_drive_compare_refuses_runs_scored_under_different_profiles(tmp_path):
+    from causalvad.sim.compare import check_paired
+
+    routes = [{"name": "route-val-0000", "ds": 100.0, "rc": 1.0, "success": True, "infractions": []}]
+    old = {"split": "val", "routes": routes}  # written before profiles: legacy
+    new = {**old, "profile": {"driving": {"name": "bench2drive"}, "pdms": {"name": "navsim-v1"}}}
+    assert check_paired({"a": [(tmp_path / "a.json", old)], "b": [(tmp_path / "b.json", dict(old))]}) == 1
+    with pytest.raises(ValueError, match="field 'profile' differs"):
+        check_paired({"a": [(tmp_path / "a.json", old)], "b": [(tmp_path / "b.json", new)]})

@@ -7,7 +7,8 @@ r"""Closed-loop runs of several planners on the same routes, compared with inter
 A planner is one DRIVE.json per seed (`causalvad drive`), or the closed-loop table's cached
 ``OUT/drive/NAME-sSEED.json`` (its ``closed_loop`` block is a DRIVE.json). Every file must hold the
 same routes in the same order (names), the same split, world seed, agents' mode, re-planning and
-PDMS rates: only then are the routes paired. An ego-velocity perturbation acts on what a planner
+PDMS rates, scored under the same metric profile (``sim.profile``; a file without one is
+``legacy``): only then are the routes paired. An ego-velocity perturbation acts on what a planner
 reads, so it may differ (VAD=clean.json against "VAD ×0"=zero.json is a paired comparison); each
 planner's is reported.
 
@@ -61,7 +62,10 @@ def load_drive(path) -> dict:
 
 
 def _route_signature(drive: dict) -> dict:
-    return {"routes": [r["name"] for r in drive["routes"]], **{k: drive.get(k) for k in ROUTE_KEYS}}
+    from causalvad.sim.profile import profile_names
+
+    return {"routes": [r["name"] for r in drive["routes"]], **{k: drive.get(k) for k in ROUTE_KEYS},
+            "profile": list(profile_names(drive))}
 
 
 def check_paired(drives: dict[str, list[tuple[Path, dict]]]) -> int:
