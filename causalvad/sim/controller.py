@@ -2,7 +2,10 @@
 
 NAVSIM tracks plans with an LQR; we use the two controllers the world's expert already rests on
 (documented choice): steering by pure pursuit on the plan's polyline (look-ahead
-``clip(0.6 v + 3, 3, 12)`` m, the expert's), acceleration by feed-forward of the plan's speed
+``clip(0.4 v + 2, 2, 10)`` m, shorter than the expert's own ``clip(0.6 v + 3, 3, 12)``: a plan is
+often already the path of a pure-pursuit follower that cut its corners, and pursuing it with
+the same look-ahead cut them a second time, which put the closed-loop expert 0.5 m deeper into
+right turns than its log, into the traffic turning beside it), acceleration by feed-forward of the plan's speed
 profile plus feedback on speed and on the along-path position error:
 
     a = dv_ref/dt + K_V (v_ref(t) - v) + K_S (s_ref(t) - s_ego),   clipped to [-A_BRAKE, A_ACCEL]
@@ -26,6 +29,7 @@ K_V = 1.2  # 1/s
 K_S = 0.6  # 1/s^2
 A_ACCEL = 3.0  # m/s^2, the most the controller accelerates
 A_BRAKE = 8.0  # m/s^2, the most it brakes (the expert never exceeds 7)
+LOOK_GAIN, LOOK_BASE, LOOK_MIN, LOOK_MAX = 0.4, 2.0, 2.0, 10.0  # pure-pursuit look-ahead, s and m (see the module doc)
 
 
 @dataclass
@@ -138,7 +142,7 @@ class PlanTracker:
         accel = float(np.clip(accel, -A_BRAKE, A_ACCEL))
         if self.path_s[-1] < 0.5 and s_ego < 0.5:
             return accel, 0.0  # a plan that stays put: nothing to steer towards
-        look = float(np.clip(0.6 * state.speed + 3.0, 3.0, 12.0))
+        look = float(np.clip(LOOK_GAIN * state.speed + LOOK_BASE, LOOK_MIN, LOOK_MAX))
         target = self.point_at(s_ego + look)
         alpha = np.arctan2(target[1] - state.y, target[0] - state.x) - state.yaw
         steer = float(np.arctan2(2 * WHEELBASE * np.sin(alpha), look))
