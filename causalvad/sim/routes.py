@@ -9,8 +9,8 @@ split is the same for every planner and every run.
 Timeline (seconds of scene time): 0..2 the logged history (the ego is the expert's log);
 at ``start_step`` (2 s) the planner takes over. The *goal* is where the expert's log stands
 ``duration_s`` later (20..40 s, drawn per route): route completion is progress towards it along
-the route. The scene is simulated ``time_slack_s`` past that (the time limit), plus 3 s of
-agent futures for the sensors' targets.
+the route. The scene is laid out for ``time_slack_s`` past that (5 s), plus 3 s of agent
+futures for the sensors' targets.
 
 The metric profile (``sim.profile.DrivingRules``) sets how long the scene is simulated past
 the goal time: ``log_slack_s`` (the ``legacy`` profile: ``TIME_SLACK_S``, 5 s, its time limit;
@@ -39,7 +39,7 @@ from causalvad.world.simulate import SceneFailed, SimulatedScene, run_scene
 
 ROUTE_STREAM = 7  # third entropy word: keeps route seeds apart from the stored shards' scenes
 DURATION_S = (20.0, 40.0)
-TIME_SLACK_S = 5.0  # s past the goal time before the route times out
+TIME_SLACK_S = 5.0  # s past the goal time a scene is laid out for (the legacy profile's time limit)
 HISTORY_S = 2.0
 TAIL_S = 3.0  # s of logged agent futures past the time limit (the sensors' 3 s targets)
 DURATION_STEP_S = 2.5  # a scene that does not fit the map is redrawn this much shorter
