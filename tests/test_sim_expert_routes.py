@@ -78,3 +78,25 @@ def test_controller_tracks_a_braking_plan_at_its_deceleration():
     plan = np.stack([np.zeros(6), s], axis=1)
     states = track(plan, EgoState(0.0, 0.0, np.pi / 2, 10.0), 10, 0.1)
     assert states[10].speed == pytest.approx(6.0, abs=0.4)  # 1 s later: 10 - 4 x 1
+
+
+def test_controller_cuts_a_planned_right_turn_by_less_than_0_2_m():
+    # Plans laid exactly on a 10 m right-turn arc (6 m straight first) at 4 m/s, re-planned every
+    # 0.5 s from the tracked state: the tracked path stays within 0.2 m inside the arc (the
+    # expert's own look-ahead, 0.6 v + 3 m, cut it by 0.30 m).
+    from causalvad.sim.controller import EgoState, track
+
+    radius, v = 10.0, 4.0
+    ss = np.linspace(0.0, 6.0 + np.pi * radius, 8000)
+    arc = np.where(ss[:, None] <= 6.0, np.stack([np.zeros_like(ss), ss], 1),
+                   np.stack([radius - radius * np.cos((ss - 6.0) / radius), 6.0 + radius * np.sin((ss - 6.0) / radius)], 1))
+    state, worst = EgoState(0.0, 0.0, np.pi / 2, v), 0.0
+    for _ in range(8):
+        s0 = ss[np.argmin(np.linalg.norm(arc - state.xy, axis=1))]
+        glob = np.stack([arc[min(np.searchsorted(ss, s0 + v * 0.5 * k), len(ss) - 1)] for k in range(1, 7)])
+        fwd, right = np.array([np.cos(state.yaw), np.sin(state.yaw)]), np.array([np.sin(state.yaw), -np.cos(state.yaw)])
+        plan = np.stack([(glob - state.xy) @ right, (glob - state.xy) @ fwd], 1)
+        states = track(plan, state, 5, 0.1)
+        worst = max([worst] + [radius - np.linalg.norm(s.xy - np.array([radius, 6.0])) for s in states[1:] if s.y > 6.0])
+        state = states[-1]
+    assert 0.0 < worst < 0.2
