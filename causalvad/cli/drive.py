@@ -53,6 +53,10 @@ def register(sub) -> None:
     p.add_argument("--planner-batch", type=int, default=None, metavar="N",
                    help="live slots per planner forward (default 1: each observation alone, the serial path's bytes; "
                         "more pays where a forward is cheap per sample, e.g. a GPU); recorded in DRIVE.json")
+    p.add_argument("--profile", default="bench2drive", choices=("bench2drive", "legacy"),
+                   help="rules of DS / RC / SR (sim.profile; legacy: the rules before profiles); recorded in DRIVE.json")
+    p.add_argument("--pdms-profile", default="navsim-v1", choices=("navsim-v1", "navsim-v1-box", "legacy"),
+                   help="PDMS inputs (navsim-v1-box: NAVSIM's 5.18 x 2.30 m ego box); recorded in DRIVE.json")
     p.add_argument("--out", required=True, help="DRIVE.json")
     p.add_argument("--quiet", action="store_true")
 

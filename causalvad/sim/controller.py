@@ -2,7 +2,10 @@
 
 NAVSIM tracks plans with an LQR; we use the two controllers the world's expert already rests on
 (documented choice): steering by pure pursuit on the plan's polyline (look-ahead
-``clip(0.6 v + 3, 3, 12)`` m, the expert's), acceleration by feed-forward of the plan's speed
+``clip(0.4 v + 2, 2, 10)`` m, shorter than the expert's own ``clip(0.6 v + 3, 3, 12)``: a plan is
+often already the path of a pure-pursuit follower that cut its corners, and pursuing it with
+the same look-ahead cut them a second time, which put the closed-loop expert 0.5 m deeper into
+right turns than its log, into the traffic turning beside it), acceleration by feed-forward of the plan's speed
 profile plus feedback on speed and on the along-path position error:
 
     a = dv_ref/dt + K_V (v_ref(t) - v) + K_S (s_ref(t) - s_ego),   clipped to [-A_BRAKE, A_ACCEL]
@@ -26,6 +29,7 @@ K_V = 1.2  # 1/s
 K_S = 0.6  # 1/s^2
 A_ACCEL = 3.0  # m/s^2, the most the controller accelerates
 A_BRAKE = 8.0  # m/s^2, the most it brakes (the expert never exceeds 7)
+LOOK_GAIN, LOOK_BASE, LOOK_MIN, LOOK_MAX = 0.4, 2.0, 2.0, 10.0  # pure-pursuit look-ahead, s and m (see the module doc)
 
 
 @dataclass
@@ -97,8 +101,15 @@ class PlanTracker:
         return float(self.s_knots[-1] + self.seg_speed[-1] * (t - self.times[-1]))
 
     def v_ref(self, t: float) -> float:
-        k = int(np.clip(np.floor(t / STEP_S), 0, FUTURE_STEPS - 1))
-        return float(self.seg_speed[k])
+        """The plan's speed at ``t``: each segment's mean speed held at its middle (0.25, 0.75,
+        ... 2.75 s), linear between, the first slope extended back to t=0, the last speed kept
+        after 2.75 s. A segment's mean held over the whole segment would lag the plan by a
+        quarter step and hide its acceleration from the feed-forward."""
+        mid = self.times[:-1] + STEP_S / 2
+        if t <= mid[0]:
+            slope = (self.seg_speed[1] - self.seg_speed[0]) / STEP_S
+            return float(max(0.0, self.seg_speed[0] + slope * (t - mid[0])))
+        return float(np.interp(t, mid, self.seg_speed))
 
     def point_at(self, s: float) -> np.ndarray:
         if len(self.path) < 2 or s >= self.path_s[-1]:
@@ -124,14 +135,14 @@ class PlanTracker:
         """(acceleration m/s^2, steering rad) at ``t`` s after the plan was made."""
         s_ego = self.project(state.xy)
         v_ref = self.v_ref(t)
-        dv_ff = (self.v_ref(t + dt) - v_ref) / dt if t + dt < self.times[-1] else 0.0
+        dv_ff = (self.v_ref(t + dt) - v_ref) / dt
         accel = dv_ff + K_V * (v_ref - state.speed) + K_S * (self.s_ref(t) - s_ego)
         if v_ref < 0.05 and self.s_ref(t + 1.0) - s_ego < 0.2 and state.speed < 0.5:
             accel = min(accel, -state.speed / dt)  # the plan stands here: come to a full stop, not a creep
         accel = float(np.clip(accel, -A_BRAKE, A_ACCEL))
         if self.path_s[-1] < 0.5 and s_ego < 0.5:
             return accel, 0.0  # a plan that stays put: nothing to steer towards
-        look = float(np.clip(0.6 * state.speed + 3.0, 3.0, 12.0))
+        look = float(np.clip(LOOK_GAIN * state.speed + LOOK_BASE, LOOK_MIN, LOOK_MAX))
         target = self.point_at(s_ego + look)
         alpha = np.arctan2(target[1] - state.y, target[0] - state.x) - state.yaw
         steer = float(np.arctan2(2 * WHEELBASE * np.sin(alpha), look))
