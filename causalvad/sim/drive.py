@@ -148,7 +148,6 @@ def write_drive_json(path, result: dict) -> None:
 
 def format_drive(result: dict) -> str:
     """The printed summary of one DRIVE.json (the world's closed loop or highway-env's)."""
-
     d, p = result["driving"], result["pdms"]
     lines = [f"closed loop: {result['planner']} on {result['split']} ({d['num_routes']} routes, "
              f"{'reactive' if result['reactive'] else 'non-reactive'}, perturb {result['perturb']}"
