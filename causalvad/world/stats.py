@@ -39,6 +39,10 @@ must match the default here while its conditionals above stop differing):
     scene_pedestrians_rate, scene_barriers_rate, scene_cones_rate, scene_cut_in_rate: scene-level
   scene_p_brake_event_given_junction, scene_p_brake_event_given_no_junction: scene-level
   boxes_per_frame, boxes_<class>: mean number of boxes in range per frame, in all and per class
+
+Exposure and onsets (``causalvad.world.exposure``, thresholds in its ``ExposureConfig``): per
+cause and per map-borne correlate without its cause, the frames where it is present, where the
+expert brakes with it and where the ego is not yet braking then (onsets); and the totals.
 """
 
 from __future__ import annotations
@@ -50,6 +54,7 @@ import numpy as np
 
 from causalvad.geometry import DETECTION_CLASSES
 from causalvad.world.config import SPLITS
+from causalvad.world.exposure import EXPOSURE_ROWS, ExposureConfig, exposure_stats
 
 ROWS = (
     ("samples", "{:.0f}"), ("scenes", "{:.0f}"), ("straight", "{:.3f}"), ("left", "{:.3f}"), ("right", "{:.3f}"),
@@ -72,7 +77,7 @@ ROWS = (
     ("scene_cut_in_rate", "{:.3f}"),
     ("scene_p_brake_event_given_junction", "{:.3f}"), ("scene_p_brake_event_given_no_junction", "{:.3f}"),
     ("boxes_per_frame", "{:.2f}"),
-) + tuple((f"boxes_{name}", "{:.2f}") for name in DETECTION_CLASSES)
+) + tuple((f"boxes_{name}", "{:.2f}") for name in DETECTION_CLASSES) + EXPOSURE_ROWS
 
 
 def _read_split(root: Path, split: str) -> dict:
@@ -107,8 +112,9 @@ def _rate(values: np.ndarray, given: np.ndarray | None = None):
 AGENT_CAUSES = ("lead_braking", "cut_in", "jaywalk", "crossing_pedestrian", "crossing_traffic")  # frame context flags
 
 
-def split_stats(data: dict) -> dict:
-    """Statistics of one split from its arrays (see the module docstring)."""
+def split_stats(data: dict, exposure: ExposureConfig | None = None) -> dict:
+    """Statistics of one split from its arrays (see the module docstring); ``exposure``: the
+    onset thresholds (default ``ExposureConfig()``)."""
     ctx = data["context"]
     if not ctx:
         return {"samples": 0}
@@ -177,11 +183,13 @@ def split_stats(data: dict) -> dict:
         "scene_p_brake_event_given_no_junction": _rate(s_event, ~s_junction),
         **({} if counts is None else {"boxes_per_frame": float(counts.sum()),
                                       **{f"boxes_{name}": float(counts[i]) for i, name in enumerate(DETECTION_CLASSES)}}),
+        **exposure_stats(data, exposure),
     }
 
 
-def world_stats(root) -> dict:
-    """{split: statistics} for every split present in the store at ``root`` (in SPLITS order)."""
+def world_stats(root, exposure: ExposureConfig | None = None) -> dict:
+    """{split: statistics} for every split present in the store at ``root`` (in SPLITS order);
+    ``exposure``: the onset thresholds (default ``ExposureConfig()``)."""
     from causalvad.data.store import StoreError, list_splits
 
     root = Path(root)
@@ -189,7 +197,7 @@ def world_stats(root) -> dict:
     if not present:
         raise StoreError(f"{root} holds no store split (run `causalvad generate --out {root}`)")
     order = [s for s in SPLITS if s in present] + [s for s in present if s not in SPLITS]
-    return {split: split_stats(_read_split(root, split)) for split in order}
+    return {split: split_stats(_read_split(root, split), exposure) for split in order}
 
 
 def format_world_stats(stats: dict) -> str:
@@ -212,7 +220,7 @@ def _table(columns: dict) -> str:
     return "\n".join(lines)
 
 
-def compare_world_stats(root_a, root_b) -> dict:
+def compare_world_stats(root_a, root_b, exposure: ExposureConfig | None = None) -> dict:
     """Both stores' statistics over the splits they share (in SPLITS order).
 
     Returns {"a": {"root": str, "stats": {split: ...}}, "b": {...}, "splits": [shared splits]}.
@@ -220,7 +228,7 @@ def compare_world_stats(root_a, root_b) -> dict:
     """
     from causalvad.data.store import StoreError
 
-    stats_a, stats_b = world_stats(root_a), world_stats(root_b)
+    stats_a, stats_b = world_stats(root_a, exposure), world_stats(root_b, exposure)
     shared = [split for split in stats_a if split in stats_b]
     if not shared:
         raise StoreError(f"{root_a} (splits {', '.join(stats_a)}) and {root_b} (splits {', '.join(stats_b)}) share no split to compare")

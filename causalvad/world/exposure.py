@@ -1,0 +1,126 @@
+"""Exposure and onsets: how often each cause acts on the expert, and how often before the ego reacts.
+
+``exposure_stats(data)`` counts key frames of one split from the arrays ``world.stats`` reads
+(the frame context and the ego status); ``world-stats`` prints them below its confounder rows,
+and ``world-stats --compare`` side by side for two worlds. All counts are numbers of key frames.
+
+Two per-frame events, with thresholds in ``ExposureConfig`` (defaults are the issue-28 numbers):
+
+* the expert brakes: v0 - min future v > ``expert_brake_mps`` (1.0 m/s), with v0 the context's
+  ``speed`` and min future v its ``min_future_speed`` (the 10 Hz minimum over the 3 s future);
+* the ego is already braking: its ego-status longitudinal acceleration (``ego_status[:, 3]``,
+  m/s^2, the "CAN bus" a planner reads) is <= ``ego_brake_mps2`` (-0.5 m/s^2).
+
+An *onset* frame is one where the expert brakes while the ego is not yet braking: the only
+frames where a planner can learn that a cause (and not the ego's own past) makes it brake.
+
+Rows per cause (the frame context flags: ``jaywalk``, ``lead_braking``, ``cut_in``,
+``crossing_traffic``, ``crossing_pedestrian``; see ``world.frames``) and per map-borne
+correlate *without* its cause:
+
+  <name>_frames: frames where it is present
+  <name>_brakes: of those, frames where the expert brakes (the cause's *exposure*: frames where it
+    acts on the expert; for a correlate: braking that something else explains)
+  <name>_onsets: of those, frames where the ego is not yet braking
+
+Correlates without a cause: ``crosswalk_no_ped`` (crosswalk paint in range, nobody crossing the
+route), ``junction_no_event`` (junction in range, no braking lead and no crossing traffic),
+``barriers_no_cones`` (barriers in range, no cones), ``no_agent_cause`` (none of the five causes).
+
+Totals: ``expert_brakes`` (frames), ``ego_braking`` (frames), ``onsets`` (frames),
+``onsets_with_agent_cause`` (frames), ``p_ego_braking_given_expert_brakes``,
+``p_expert_brakes_given_ego_braking``, ``p_expert_brakes_given_ego_not_braking`` (shares; None
+with nothing to condition on).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from causalvad.config import ConfigError
+
+CAUSES = ("jaywalk", "lead_braking", "cut_in", "crossing_traffic", "crossing_pedestrian")
+CORRELATES = ("crosswalk_no_ped", "junction_no_event", "barriers_no_cones", "no_agent_cause")
+EGO_ACCEL_COLUMN = 3  # ego_status: vx, vy, ax, ay, yaw rate; y is forward, so ay is longitudinal
+
+
+@dataclass
+class ExposureConfig:
+    """Thresholds of the braking events (m/s, m/s^2); see the module docstring."""
+
+    expert_brake_mps: float = 1.0  # the expert brakes: v0 - min future v > this
+    ego_brake_mps2: float = -0.5  # the ego already brakes: longitudinal acceleration <= this
+
+    def validate(self) -> "ExposureConfig":
+        """Raise ConfigError naming the field when a value is out of its range."""
+        for name in ("expert_brake_mps", "ego_brake_mps2"):
+            if not isinstance(getattr(self, name), (int, float)) or isinstance(getattr(self, name), bool):
+                raise ConfigError(f"exposure config field {name!r} is {getattr(self, name)!r}; expected a number")
+        if self.expert_brake_mps <= 0:
+            raise ConfigError(f"exposure config field 'expert_brake_mps' is {self.expert_brake_mps}; expected > 0 (m/s)")
+        if self.ego_brake_mps2 > 0:
+            raise ConfigError(f"exposure config field 'ego_brake_mps2' is {self.ego_brake_mps2}; expected <= 0 (m/s^2, a deceleration)")
+        return self
+
+
+TOTAL_ROWS = (
+    ("expert_brakes", "{:.0f}"), ("ego_braking", "{:.0f}"), ("onsets", "{:.0f}"), ("onsets_with_agent_cause", "{:.0f}"),
+    ("p_ego_braking_given_expert_brakes", "{:.3f}"), ("p_expert_brakes_given_ego_braking", "{:.3f}"),
+    ("p_expert_brakes_given_ego_not_braking", "{:.3f}"),
+)
+EXPOSURE_ROWS = TOTAL_ROWS + tuple((f"{name}_{what}", "{:.0f}") for name in CAUSES + CORRELATES
+                                   for what in ("frames", "brakes", "onsets"))
+
+
+def braking_events(context: list[dict], ego_status: np.ndarray, cfg: ExposureConfig | None = None):
+    """(expert brakes (N,) bool, ego already braking (N,) bool) of N frames."""
+    cfg = (cfg or ExposureConfig()).validate()
+    ego_status = np.asarray(ego_status, dtype=np.float64)
+    if ego_status.shape != (len(context), 5):
+        raise ValueError(f"ego_status has shape {ego_status.shape}; expected ({len(context)}, 5) for {len(context)} frames")
+    drop = np.array([float(c.get("speed", 0.0)) - float(c.get("min_future_speed", c.get("speed", 0.0))) for c in context])
+    expert = drop > cfg.expert_brake_mps
+    ego = ego_status[:, EGO_ACCEL_COLUMN] <= cfg.ego_brake_mps2
+    return expert, ego
+
+
+def presence(context: list[dict]) -> dict:
+    """{cause or correlate: (N,) bool}: where each is present (see the module docstring)."""
+
+    def flag(key):
+        return np.array([bool(c.get(key, False)) for c in context], dtype=bool)
+
+    out = {name: flag(name) for name in CAUSES}
+    any_cause = np.logical_or.reduce([out[name] for name in CAUSES]) if context else np.zeros(0, bool)
+    out["crosswalk_no_ped"] = flag("crosswalk") & ~out["crossing_pedestrian"]
+    out["junction_no_event"] = flag("intersection") & ~(out["lead_braking"] | out["crossing_traffic"])
+    out["barriers_no_cones"] = flag("barriers") & ~flag("cones")
+    out["no_agent_cause"] = ~any_cause
+    return out
+
+
+def exposure_stats(data: dict, cfg: ExposureConfig | None = None) -> dict:
+    """Counts and shares of one split (keys of ``EXPOSURE_ROWS``) from ``data``'s ``context``
+    (list of N dicts) and ``ego_status`` (N, 5)."""
+    context = data["context"]
+    expert, ego = braking_events(context, data["ego_status"], cfg)
+    onset = expert & ~ego
+    present = presence(context)
+
+    def share(values, given):
+        return float(values[given].mean()) if given.any() else None
+
+    out = {
+        "expert_brakes": int(expert.sum()), "ego_braking": int(ego.sum()), "onsets": int(onset.sum()),
+        "onsets_with_agent_cause": int((onset & ~present["no_agent_cause"]).sum()),
+        "p_ego_braking_given_expert_brakes": share(ego, expert),
+        "p_expert_brakes_given_ego_braking": share(expert, ego),
+        "p_expert_brakes_given_ego_not_braking": share(expert, ~ego),
+    }
+    for name, where in present.items():
+        out[f"{name}_frames"] = int(where.sum())
+        out[f"{name}_brakes"] = int((where & expert).sum())
+        out[f"{name}_onsets"] = int((where & onset).sum())
+    return out
