@@ -224,7 +224,7 @@ def _read_yaml(path: Path) -> dict:
 
 # ---- the run: what `causalvad train` resolves and saves as config.yaml ---------------------
 
-PRESETS = ("smoke", "nano", "tiny", "sparse-smoke", "sparse-nano", "sparse-tiny")
+PRESETS = ("smoke", "nano", "tiny", "sparse-smoke", "sparse-nano", "sparse-tiny", "privileged-smoke", "privileged-nano")
 
 
 def _model_default():
@@ -257,7 +257,8 @@ class RunConfig:
 
 def run_preset(name: str, overrides: typing.Iterable[str] = ()) -> RunConfig:
     """The preset ``name`` (smoke | nano | tiny, or sparse-smoke | sparse-nano | sparse-tiny: SparseDrive
-    at those sizes, model.arch=sparsedrive) with ``key=value`` overrides applied."""
+    at those sizes, model.arch=sparsedrive; privileged-smoke | privileged-nano: the GT-token planner,
+    model.arch=privileged) with ``key=value`` overrides applied."""
     from causalvad.engine.config import train_preset
     from causalvad.model.config import model_preset
     from causalvad.scis.config import SCISConfig

@@ -19,8 +19,33 @@ def _map_tensors(obj, fn):
     values = {}
     for f in fields(obj):
         value = getattr(obj, f.name)
-        values[f.name] = fn(value) if isinstance(value, torch.Tensor) else value
+        if isinstance(value, torch.Tensor):
+            value = fn(value)
+        elif isinstance(value, PrivilegedView):  # a nested view moves with its Inputs
+            value = _map_tensors(value, fn)
+        values[f.name] = value
     return type(obj)(**values)
+
+
+@dataclass
+class PrivilegedView:
+    """Ground truth at t=0 that only a privileged planner reads (``model.arch=privileged``,
+    causalvad/model/privileged.py); VAD and SparseDrive never look at it. Nothing of the future.
+
+    boxes (B,N,7), velocities (B,N,2), labels (B,N) int64 (-1 padding), box_mask (B,N) bool,
+    map_polylines (B,M,20,2) m, map_labels (B,M) int64, map_mask (B,M) bool (the same tensors as
+    the batch's Targets: no copy); agent_history (B,N,H,2) m, ego frame at t=0, each agent's
+    positions at t = -0.5 H ... -0.5 s, or None when the samples carry no agent past.
+    """
+
+    boxes: torch.Tensor
+    velocities: torch.Tensor
+    labels: torch.Tensor
+    box_mask: torch.Tensor
+    map_polylines: torch.Tensor
+    map_labels: torch.Tensor
+    map_mask: torch.Tensor
+    agent_history: torch.Tensor | None = None
 
 
 @dataclass
@@ -32,7 +57,8 @@ class Inputs:
     ax, ay (m/s^2), yaw rate (rad/s); can_bus (B,18) (see DrivingSample); ego_history (B,4,2) m;
     command (B,) int64 (0 right, 1 left, 2 straight); ego_pose (B,3) global x, y (m), yaw (rad);
     scene_start (B,) bool: no earlier key frame of the same scene precedes this one in the batch
-    stream (a temporal model must not use a previous BEV there).
+    stream (a temporal model must not use a previous BEV there); privileged: the present GT a
+    privileged planner reads (``PrivilegedView``; ``collate`` always fills it, VAD ignores it).
     """
 
     ego_status: torch.Tensor
@@ -45,6 +71,7 @@ class Inputs:
     images: torch.Tensor | None = None
     intrinsics: torch.Tensor | None = None
     cam2ego: torch.Tensor | None = None
+    privileged: PrivilegedView | None = None  # GT for a privileged planner only (``PrivilegedView``)
 
     def to(self, device) -> "Inputs":
         return _map_tensors(self, lambda t: t.to(device))
@@ -154,6 +181,13 @@ def collate(samples: list[DrivingSample], scene_start: list[bool] | None = None)
         map_mask=torch.from_numpy(map_mask),
         ego_future=torch.from_numpy(np.stack([s.ego_future for s in samples]).astype(f32)),
         ego_future_mask=torch.from_numpy(np.stack([s.ego_future_mask for s in samples])),
+    )
+    history = [getattr(s, "agent_history", None) for s in samples]  # optional: (N,H,2) per sample when a producer gives it
+    inputs.privileged = PrivilegedView(
+        boxes=targets.boxes, velocities=targets.velocities, labels=targets.labels, box_mask=targets.box_mask,
+        map_polylines=targets.map_polylines, map_labels=targets.map_labels, map_mask=targets.map_mask,
+        agent_history=torch.from_numpy(_pad(history, history[0].shape[1:], 0.0, f32))
+        if all(h is not None for h in history) else None,
     )
     return Batch(
         tokens=[s.token for s in samples],

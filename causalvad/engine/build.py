@@ -17,6 +17,11 @@ def build_model(cfg: RunConfig, dictionary=None, load_backbone_weights: bool = T
     """
     if cfg.model.arch == "sparsedrive":
         from causalvad.model.sparse.model import SparseDrive as Planner
+    elif cfg.model.arch == "privileged":  # GT tokens, IDM only (causalvad/model/privileged.py)
+        from causalvad.model.privileged import PrivilegedPlanner as Planner
+        from causalvad.model.privileged import check_scis
+
+        check_scis(cfg.scis)
     else:
         from causalvad.model.vad import VAD as Planner
 
@@ -44,6 +49,10 @@ def loss_function(cfg: RunConfig):
         from causalvad.model.sparse.losses import sparse_loss
 
         return lambda outputs, targets: sparse_loss(outputs, targets, cfg.model)
+    if cfg.model.arch == "privileged":
+        from causalvad.model.privileged_loss import privileged_loss
+
+        return lambda outputs, targets: privileged_loss(outputs, targets, cfg.model.loss)
     from causalvad.model.losses import vad_loss
 
     return lambda outputs, targets: vad_loss(outputs, targets, cfg.model.loss)

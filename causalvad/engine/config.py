@@ -101,6 +101,12 @@ def check_train_config(cfg: TrainConfig) -> None:
         bad("holdout_fraction", "a fraction in (0, 1) of the train scenes, e.g. 0.05")
 
 
+# The privileged planner (~160 k parameters, no sensors): 25 epochs of batch 32 (issue 28's token
+# planner was trained 25 epochs); queue_length 1, it reads no previous frame.
+PRIVILEGED_NANO_TRAIN = TrainConfig(epochs=25, batch_size=32, warmup_steps=100, log_every_steps=25, checkpoint_every_steps=500,
+                                    max_val_samples=500, queue_length=1, lr=1e-3)
+
+
 def train_preset(name: str) -> TrainConfig:
     presets = {
         # smoke: a handful of steps, for tests
@@ -117,6 +123,9 @@ def train_preset(name: str) -> TrainConfig:
     # SparseDrive trains on the schedule of the VAD preset of its size
     for size in ("smoke", "nano", "tiny"):
         presets[f"sparse-{size}"] = presets[size]
+    # the privileged planner (GT tokens): smoke's steps; nano PRIVILEGED_NANO_TRAIN (sized below)
+    presets["privileged-smoke"] = presets["smoke"]
+    presets["privileged-nano"] = PRIVILEGED_NANO_TRAIN
     if name not in presets:
         raise ValueError(f"unknown train preset {name!r}; presets: {', '.join(presets)}")
     return presets[name]

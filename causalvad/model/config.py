@@ -47,7 +47,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 
 EGO_STATUS_MODES = ("none", "can_bus", "can_bus_planner")
-ARCHS = ("vad", "sparsedrive")
+ARCHS = ("vad", "sparsedrive", "privileged")
 BEV_ENCODERS = ("raster", "camera")
 BACKBONES = ("resnet50", "small_cnn")
 
@@ -162,10 +162,21 @@ class SparseConfig:
 
 
 @dataclass
+class PrivilegedConfig:
+    """The privileged planner family (``ModelConfig.arch="privileged"``, causalvad/model/privileged.py):
+    a PlanT-style transformer over ground-truth agent, map and ego tokens. Widths are ModelConfig's
+    (``embed_dim``, ``ffn_dim``, ``num_heads``, ``dropout``, ``num_modes``, ``future_steps``)."""
+
+    encoder_layers: int = 2               # self-attention layers over the agent and map tokens
+    plan_layers: int = 1                  # ego-query cross-attention layers over [A'; M''; null]
+    history_steps: int = 4                # agent past positions per token (0.5 s apart), when the batch has them
+
+
+@dataclass
 class ModelConfig:
     """One VAD planner. D = ``embed_dim``; BEV grid ``bev_h`` rows (along y) x ``bev_w`` columns."""
 
-    arch: str = "vad"                     # "vad" | "sparsedrive" (the ``sparse`` section; causalvad/model/sparse/)
+    arch: str = "vad"                     # "vad" | "sparsedrive" (the ``sparse`` section) | "privileged" (``privileged``)
     # what the planner sees (for sparsedrive: the sensor its instances read, no dense BEV is built)
     bev_encoder: str = "raster"           # "raster" | "camera"
     ego_status: str = "can_bus"           # "none" | "can_bus" | "can_bus_planner" (see module doc)
@@ -226,6 +237,7 @@ class ModelConfig:
     can_bus_dim: int = 18
     loss: LossConfig = field(default_factory=LossConfig)
     sparse: SparseConfig = field(default_factory=SparseConfig)
+    privileged: PrivilegedConfig = field(default_factory=PrivilegedConfig)
 
     def validate(self) -> "ModelConfig":
         if self.arch not in ARCHS:
@@ -241,6 +253,10 @@ class ModelConfig:
                 raise ValueError(f"ModelConfig.sparse.temporal_map is {sp.temporal_map}; expected 0 .. num_map_queries-1 ({self.num_map_queries - 1})")
             if not 0.0 <= sp.confidence_decay <= 1.0:
                 raise ValueError(f"ModelConfig.sparse.confidence_decay is {sp.confidence_decay}; expected a number in [0, 1]")
+        if self.arch == "privileged":
+            for name in ("encoder_layers", "plan_layers", "history_steps"):
+                if getattr(self.privileged, name) < 1:
+                    raise ValueError(f"ModelConfig.privileged.{name} is {getattr(self.privileged, name)}; expected a positive integer")
         if self.bev_encoder not in BEV_ENCODERS:
             raise ValueError(f"ModelConfig.bev_encoder is {self.bev_encoder!r}; expected one of {BEV_ENCODERS}")
         if self.ego_status not in EGO_STATUS_MODES:
@@ -326,8 +342,18 @@ def _sparse_tiny() -> ModelConfig:
     return _sparse(_tiny(), temporal_det=200, temporal_map=33, queue_length=4, motion_layers=3, map_topk=10)
 
 
+def _privileged_smoke() -> ModelConfig:
+    return replace(_smoke(), arch="privileged", privileged=PrivilegedConfig(encoder_layers=1, plan_layers=1))
+
+
+def _privileged_nano() -> ModelConfig:
+    # ~160 k parameters: 64-d, 2 encoder layers, 1 planning layer; positions L1 as nano
+    return replace(_nano(), arch="privileged", privileged=PrivilegedConfig(encoder_layers=2, plan_layers=1))
+
+
 PRESETS = {"smoke": _smoke, "nano": _nano, "tiny": _tiny,
-           "sparse-smoke": _sparse_smoke, "sparse-nano": _sparse_nano, "sparse-tiny": _sparse_tiny}
+           "sparse-smoke": _sparse_smoke, "sparse-nano": _sparse_nano, "sparse-tiny": _sparse_tiny,
+           "privileged-smoke": _privileged_smoke, "privileged-nano": _privileged_nano}
 
 
 def model_preset(name: str) -> ModelConfig:
