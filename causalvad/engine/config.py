@@ -54,6 +54,10 @@ class TrainConfig:
     queue_length: int = 3
     select_on: str = "none"  # none | train_holdout (see the checkpoint protocol above)
     holdout_fraction: float = 0.05  # share of the train scenes held out when select_on=train_holdout
+    # the interventional control (engine/pair_mix.py): a pairs folder of `causalvad interventions` drawn from
+    # the train SCM; pair_share of the train frames are replaced by both arms of its pairs, same frame budget
+    pairs: str = ""  # "" = no pairs
+    pair_share: float = 0.175
 
 
 SELECT_ON = ("none", "train_holdout")
@@ -97,6 +101,8 @@ def check_train_config(cfg: TrainConfig) -> None:
     if cfg.select_on not in SELECT_ON:
         bad("select_on", "none (report the final checkpoint, no selection) or train_holdout (select on scenes "
                          "held out of train); selecting on val or any scored split is not offered")
+    if cfg.pairs and not 0.0 < cfg.pair_share < 1.0:
+        bad("pair_share", "a fraction in (0, 1) of the train frames replaced by pair arms, e.g. 0.175")
     if not (isinstance(cfg.holdout_fraction, (int, float)) and 0.0 < cfg.holdout_fraction < 1.0):
         bad("holdout_fraction", "a fraction in (0, 1) of the train scenes, e.g. 0.05")
 

@@ -198,6 +198,11 @@ def train(cfg: RunConfig, data_dir, out_dir, resume: bool = False, dictionary_pa
     # the checkpoint protocol (engine/selection.py): with select_on=train_holdout, whole scenes of
     # train are held out of the sampler and choose selected.pt; the val pass never chooses anything
     train_indices, holdout, selection = prepare_selection(cfg.train, train_store)
+    pair_record = None
+    if cfg.train.pairs:  # the interventional control: a share of the frames replaced by pair arms (engine/pair_mix.py)
+        from causalvad.engine.pair_mix import mix_pairs
+
+        train_store, train_indices, pair_record = mix_pairs(train_store, train_indices, cfg.train, data_dir)
     sampler = IndexSampler(train_indices, num_replicas=info.world_size, rank=info.rank,
                            shuffle=True, seed=cfg.train.seed, drop_last=True)
     steps_per_epoch = len(sampler) // cfg.train.batch_size
@@ -210,6 +215,10 @@ def train(cfg: RunConfig, data_dir, out_dir, resume: bool = False, dictionary_pa
     resume, state = decide_resume(cfg, out_dir, resume)
     if state is not None:
         check_resumed_dictionary(state, dictionary_record, dictionary)
+        if pair_record is not None or state.get("pairs") is not None:
+            from causalvad.engine.pair_mix import check_resumed_pairs
+
+            check_resumed_pairs(state, pair_record, last_path)
 
     torch.manual_seed(cfg.train.seed)
     model = build_model(cfg, dictionary, load_backbone_weights=not resume).to(info.device)  # resume: last.pt holds them
@@ -256,6 +265,7 @@ def train(cfg: RunConfig, data_dir, out_dir, resume: bool = False, dictionary_pa
                 "epoch": step // steps_per_epoch, "config": to_dict(cfg), "rng": torch.get_rng_state(),
                 "dictionary": dictionary_record,
                 "selected_on": cfg.train.select_on if name == SELECTED_NAME else None, "selection": selection.record(),
+                "pairs": pair_record,
             })
         if name == "last.pt":
             saved["step"] = step  # what a PeerLostError tells the user --resume continues from
@@ -347,7 +357,7 @@ def train(cfg: RunConfig, data_dir, out_dir, resume: bool = False, dictionary_pa
             tb.close()
 
     summary = {"steps": step, "steps_per_epoch": steps_per_epoch, "world_size": info.world_size,
-               "final_checkpoint": "last.pt", "selection": selection.record(),
+               "final_checkpoint": "last.pt", "selection": selection.record(), "pairs": pair_record,
                "seconds": time.perf_counter() - started, "samples_per_s": samples_seen / max(1e-9, time.perf_counter() - started)}
     checksum = _param_checksum(model)
     if info.world_size > 1:
