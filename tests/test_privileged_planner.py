@@ -106,3 +106,26 @@ def test_the_dictionary_collector_reads_its_sites(tmp_path):
     got = collect_queries(model, [toy_batch(2), toy_batch(3)], SCISConfig(collect="confident"), tmp_path, progress=False)
     assert got.objects.shape == (15, D)  # 5 samples x 3 agents, every one confident (GT)
     assert got.map.shape[1] == D and got.agents.shape == (15, D)
+
+
+def test_agent_history_is_optional_in_the_contract_and_survives_the_store(tmp_path):
+    from causalvad.data.store import StoreWriter, open_store
+
+    with_past = [toy_sample(i) for i in range(2)]
+    for s in with_past:
+        s.agent_history = s.boxes[:, None, :2] - s.velocities[:, None] * (0.5 * np.arange(4, 0, -1))[None, :, None]
+        s.validate()
+    writer = StoreWriter(tmp_path, "train", {"test": True}, num_shards=1)
+    writer.write_shard(0, with_past)
+    writer.finish()
+    back = open_store(tmp_path, "train")
+    assert all(np.array_equal(back[i].agent_history, with_past[i].agent_history) for i in range(2))
+    assert toy_sample(3).agent_history is None  # producers without agent tracks leave it out
+    bad = toy_sample(4)
+    bad.agent_history = np.zeros((len(bad.boxes), 2, 2))
+    with pytest.raises(ValueError, match="field 'agent_history' must be finite float"):
+        bad.validate()
+    mixed = [toy_sample(5), with_past[0]]
+    writer = StoreWriter(tmp_path, "val", {"test": True}, num_shards=1)
+    with pytest.raises(ValueError, match="'agent_history' is set on some samples"):
+        writer.write_shard(0, mixed)

@@ -182,7 +182,7 @@ def collate(samples: list[DrivingSample], scene_start: list[bool] | None = None)
         ego_future=torch.from_numpy(np.stack([s.ego_future for s in samples]).astype(f32)),
         ego_future_mask=torch.from_numpy(np.stack([s.ego_future_mask for s in samples])),
     )
-    history = [getattr(s, "agent_history", None) for s in samples]  # optional: (N,H,2) per sample when a producer gives it
+    history = [s.agent_history for s in samples]  # optional (N,4,2) per sample (DrivingSample)
     inputs.privileged = PrivilegedView(
         boxes=targets.boxes, velocities=targets.velocities, labels=targets.labels, box_mask=targets.box_mask,
         map_polylines=targets.map_polylines, map_labels=targets.map_labels, map_mask=targets.map_mask,

@@ -38,6 +38,9 @@ class DrivingSample:
       velocities (N,2): vx, vy (m/s, ego frame). labels (N,) int64, 10-class order.
       agent_future (N,6,2): positions (ego frame, m) at t = 0.5 ... 3.0 s;
       agent_future_yaw (N,6) headings (rad); agent_future_mask (N,6) bool.
+      agent_history (N,4,2) or None: positions (ego frame at t=0, m) at t = -2.0 ... -0.5 s, where
+      the producer knows them (a privileged planner reads it; VAD never does). Optional: older
+      stores and producers without agent tracks leave it None.
     Map (M polylines)
       map_polylines (M,20,2): evenly resampled points (m), cut to the perception range;
       map_labels (M,) int64: 0 divider, 1 ped_crossing, 2 boundary.
@@ -71,6 +74,7 @@ class DrivingSample:
     images: np.ndarray | None = None
     intrinsics: np.ndarray | None = None
     cam2ego: np.ndarray | None = None
+    agent_history: np.ndarray | None = None
     context: dict = field(default_factory=dict)
 
     def validate(self, where: str = "sample") -> "DrivingSample":
@@ -103,6 +107,11 @@ class DrivingSample:
                 raise ValueError(f"{where} {self.token!r}: field {name!r} has dtype {value.dtype}, expected {kind.__name__}")
             if np.issubdtype(value.dtype, np.floating) and not np.all(np.isfinite(value)):
                 raise ValueError(f"{where} {self.token!r}: field {name!r} holds NaN or inf")
+        if self.agent_history is not None:
+            h = self.agent_history
+            if not isinstance(h, np.ndarray) or h.shape != (n, HISTORY_STEPS, 2) or not np.issubdtype(h.dtype, np.floating) or not np.all(np.isfinite(h)):
+                raise ValueError(f"{where} {self.token!r}: field 'agent_history' must be finite float ({n}, {HISTORY_STEPS}, 2), "
+                                 f"got {getattr(h, 'dtype', type(h).__name__)} {getattr(h, 'shape', '')}")
         if self.command not in (0, 1, 2):
             raise ValueError(f"{where} {self.token!r}: field 'command' is {self.command!r}, expected 0, 1 or 2")
         if self.raster is None and self.images is None:

@@ -44,6 +44,8 @@ _FIXED = ("ego_pose", "ego_history", "ego_future", "ego_future_mask", "ego_statu
 _PER_BOX = ("boxes", "velocities", "labels", "agent_future", "agent_future_yaw", "agent_future_mask")
 _PER_MAP = ("map_polylines", "map_labels")
 _SENSORS = ("raster", "images", "intrinsics", "cam2ego")
+# Optional per-sample arrays with a variable first axis (one row per box), concatenated when set.
+_OPTIONAL_PER_BOX = ("agent_history",)
 
 
 class StoreError(ValueError):
@@ -77,6 +79,12 @@ def _pack(samples: list[DrivingSample]) -> dict[str, np.ndarray]:
             arrays[name] = np.stack([getattr(s, name) for s in samples])
         elif any(present):
             raise StoreError(f"field {name!r} is set on some samples of a shard and not on others; a split carries one set of sensors")
+    for name in _OPTIONAL_PER_BOX:
+        present = [getattr(s, name) is not None for s in samples]
+        if all(present):
+            arrays[name] = np.concatenate([getattr(s, name) for s in samples], axis=0)
+        elif any(present):
+            raise StoreError(f"field {name!r} is set on some samples of a shard and not on others; a split carries it for every sample or none")
     return arrays
 
 
@@ -104,6 +112,7 @@ def _unpack(arrays: dict[str, np.ndarray]) -> list[DrivingSample]:
         fields.update({name: arrays[name][b0:b1] for name in _PER_BOX})
         fields.update({name: arrays[name][m0:m1] for name in _PER_MAP})
         fields.update({name: arrays[name][i] if name in arrays else None for name in _SENSORS})
+        fields.update({name: arrays[name][b0:b1] if name in arrays else None for name in _OPTIONAL_PER_BOX})
         samples.append(
             DrivingSample(
                 token=str(arrays["token"][i]),

@@ -31,12 +31,13 @@ sites are fixed +-10 one-hots of them, so PDM there could change no loss and wou
 ``scis.mode=pdm`` and ``both`` for this family with that reason. Use ``scis.collect=confident``
 (or ``matched``) for its dictionary: padded token rows carry scores of about 0.
 
-Agent history: the sample contract holds no agent past (``DrivingSample`` has each agent's
-present box and velocity and its future), and a pair's two arms are single key frames, so a past
-derived from earlier key frames of a store would exist in training and not in the audit's pairs.
-The tokens therefore read ``PrivilegedView.agent_history`` (B,N,H,2), filled by ``collate`` from
-a sample's ``agent_history`` (N,H,2) (positions at t = -0.5 H ... -0.5 s in the ego frame at t=0)
-when the producer gives one; without it the history columns are flagged unknown and zero.
+Agent history: a pair's two arms are single key frames, so a past derived from earlier key frames
+of a store would exist in training and not in the audit's pairs; the past must travel with the
+sample. ``DrivingSample.agent_history`` (N,4,2) (optional: positions at t = -2.0 ... -0.5 s in the
+ego frame at t=0) carries it, ``collate`` hands it on as ``PrivilegedView.agent_history`` and the
+tokens read its last ``history_steps`` frames. A store without it (today's world generator does
+not write it yet; nuScenes) gives tokens whose history columns are flagged unknown and zero: the
+present box and velocity only, so a braking lead shows through its present speed alone.
 
 Outputs are ``VADOutputs``: the detection and map fields hold the ground truth (boxes encoded as
 VAD's box code, class logits +-10, polylines normalised), one "layer"; so ``decode``, ``predict``,

@@ -9,9 +9,9 @@ Agent token (``AGENT_FEATURES`` + 3 H values, H = ``history_steps``), ego frame 
   one-hot class (10, VAD's order); then the agent's past: for each of the H past key frames
   (t = -0.5 H ... -0.5 s) its displacement to now, (x_t - x_0) / 10 and (y_t - y_0) / 10 (m),
   and a flag, 1 where that past position is known. Past positions come from
-  ``PrivilegedView.agent_history`` (B,N,H',2); without it (the sample contract carries no agent
-  past: see the module doc of privileged.py) every flag is 0 and the displacements 0, so the
-  token holds the current state only and a braking lead shows only through its present speed.
+  ``PrivilegedView.agent_history`` (B,N,H',2) (``DrivingSample.agent_history``); without it (see
+  the module doc of privileged.py) every flag is 0 and the displacements 0, so the token holds
+  the current state only and a braking lead shows only through its present speed.
 Map token (2 P + 3, P = 20 points): the polyline's points, x / 15 and y / 30, then its class one-hot.
 Ego token (5): vx / 10, vy / 10 (m/s), ax / 5, ay / 5 (m/s^2), yaw rate (rad/s).
 """
