@@ -46,18 +46,26 @@ def test_privileged_smoke_overfits_eight_samples():
     assert l2 < 0.3, float(l2)
 
 
-def test_outputs_hold_the_ground_truth_perception():
-    cfg = run_preset("privileged-smoke")
+def test_outputs_hold_the_ground_truth_perception_in_fixed_nearest_first_slots():
+    cfg = run_preset("privileged-smoke")  # 16 agent slots, 8 map slots
     model = build_model(cfg).eval()
-    batch = collate([toy_sample(0, num_boxes=3), toy_sample(1, num_boxes=1)])
+    batch = collate([toy_sample(0, num_boxes=3), toy_sample(1, num_boxes=20)])
     with torch.no_grad():
-        pred = decode(model(batch.inputs))
-    t = batch.targets
-    assert torch.allclose(pred.det_boxes[t.box_mask], t.boxes[t.box_mask], atol=1e-4)
-    assert torch.equal(pred.det_labels[t.box_mask], t.labels[t.box_mask])
-    assert (pred.det_scores[~t.box_mask] < 1e-3).all() and (pred.det_scores[t.box_mask] > 0.99).all()
-    assert torch.allclose(pred.map_polylines[t.map_mask], t.map_polylines[t.map_mask], atol=1e-4)
+        out = model(batch.inputs)
+        pred = decode(out)
+    t, rows = batch.targets, out.agent_rows
+    assert pred.det_boxes.shape == (2, 16, 7) and pred.map_polylines.shape == (2, 8, 20, 2) and rows.shape == (2, 16)
+    assert (rows[0, 3:] == -1).all() and (rows[1] >= 0).all()  # 3 agents padded to 16; 20 cut to the 16 nearest
+    filled = rows >= 0
+    b = torch.arange(2)[:, None].expand_as(rows)[filled]
+    assert torch.allclose(pred.det_boxes[filled], t.boxes[b, rows[filled]], atol=1e-4)
+    assert torch.equal(pred.det_labels[filled], t.labels[b, rows[filled]])
+    dist = t.boxes[1, :, :2].norm(dim=-1)
+    assert set(rows[1].tolist()) == set(dist.argsort()[:16].tolist())
+    assert (pred.det_scores[~filled] < 1e-3).all() and (pred.det_scores[filled] > 0.99).all()
     assert pred.plan.shape == (2, 6, 2) and pred.plan_all.shape == (2, 3, 6, 2)
+    terms = loss_function(cfg)(out, batch.targets)  # the motion loss matches slot to row
+    assert torch.isfinite(terms["total"])
 
 
 def test_agent_history_reaches_the_plan_and_no_agents_is_fine():
@@ -104,8 +112,8 @@ def test_the_dictionary_collector_reads_its_sites(tmp_path):
 
     model = build_model(run_preset("privileged-smoke"))
     got = collect_queries(model, [toy_batch(2), toy_batch(3)], SCISConfig(collect="confident"), tmp_path, progress=False)
-    assert got.objects.shape == (15, D)  # 5 samples x 3 agents, every one confident (GT)
-    assert got.map.shape[1] == D and got.agents.shape == (15, D)
+    assert got.objects.shape == (15, D)  # 5 samples x 3 agents, every one confident (GT); padded slots dropped
+    assert got.map.shape == (15, D) and got.agents.shape == (15, D)  # an agent is kept by its object slot's confidence
 
 
 def test_agent_history_is_optional_in_the_contract_and_survives_the_store(tmp_path):

@@ -39,13 +39,19 @@ tokens read its last ``history_steps`` frames. A store without it (today's world
 not write it yet; nuScenes) gives tokens whose history columns are flagged unknown and zero: the
 present box and velocity only, so a braking lead shows through its present speed alone.
 
-Outputs are ``VADOutputs``: the detection and map fields hold the ground truth (boxes encoded as
+Slots: the tokens are cut or padded to ``num_object_queries`` agents and ``num_map_queries`` map
+elements, the nearest to the ego first (privileged_tokens.fixed_slots), so every frame's outputs
+have one shape, as VAD's queries (smoke 16 / 8, nano 50 / 30; an agent past the Q nearest is not seen).
+
+Outputs are ``PrivilegedOutputs`` (``VADOutputs`` + ``agent_rows``): the detection and map fields hold the ground truth (boxes encoded as
 VAD's box code, class logits +-10, polylines normalised), one "layer"; so ``decode``, ``predict``,
 the metrics, the audit and the constraint losses read them as they read VAD's. ``bev`` is a
 (B,1,D) placeholder (the model is not temporal).
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
@@ -57,7 +63,7 @@ from causalvad.model.box_code import encode_boxes
 from causalvad.model.config import ModelConfig
 from causalvad.model.deformable import FFN
 from causalvad.model.motion import AttentionLayer
-from causalvad.model.privileged_tokens import TokenEmbedding
+from causalvad.model.privileged_tokens import TokenEmbedding, fixed_slots
 from causalvad.model.sites import Sites
 from causalvad.model.vad import VADOutputs
 
@@ -77,6 +83,14 @@ def gt_logits(labels: torch.Tensor, mask: torch.Tensor, num_classes: int) -> tor
     """labels (B,N) int64 (-1 padding), mask (B,N) -> (B,N,C) logits: +10 at the GT class, -10 elsewhere and on padding."""
     onehot = F.one_hot(labels.clamp(min=0), num_classes).float() * mask[..., None].float()
     return GT_LOGIT * (2.0 * onehot - 1.0)
+
+
+@dataclass
+class PrivilegedOutputs(VADOutputs):
+    """VADOutputs, and agent_rows (B,Q) int64: the GT row (Targets' box index) each agent slot
+    holds, -1 for an empty slot (the motion loss matches slot to row)."""
+
+    agent_rows: torch.Tensor
 
 
 class SceneEncoder(nn.Module):
@@ -132,6 +146,7 @@ class PrivilegedPlanner(nn.Module):
                              "(data.batch.collate fills it; build Inputs with collate)")
         if ((inputs.command < 0) | (inputs.command >= self.c)).any():
             raise ValueError(f"Inputs.command holds values outside 0..{self.c - 1}")
+        view, agent_rows, _ = fixed_slots(view, self.cfg.num_object_queries, self.cfg.num_map_queries)
         objects, map_tokens, ego = self.tokens(view, inputs.ego_status)
         b, n, m = objects.shape[0], objects.shape[1], map_tokens.shape[1]
         agent_mask, map_mask = view.box_mask.bool(), view.map_mask.bool()
@@ -158,13 +173,13 @@ class PrivilegedPlanner(nn.Module):
         plan = plan_all[torch.arange(b, device=plan_all.device), inputs.command]
 
         centre = view.boxes[..., :2].float()
-        return VADOutputs(
+        return PrivilegedOutputs(
             det_logits=det_logits[None], det_boxes=encode_boxes(view.boxes.float(), view.velocities.float())[None],
             det_queries=objects, map_logits=map_logits[None], map_points=normalize_xy(view.map_polylines.float())[None],
             map_queries=map_tokens, motion_trajs=centre[:, :, None, None, :] + motion_rel, motion_trajs_rel=motion_rel,
             motion_scores=motion_scores, agent_features=seen, plan_all=plan_all, plan=plan, command=inputs.command,
             bev=query.new_zeros(b, 1, self.embed_dim), ego_query=query[:, 0],
-            ego_agent_attention=weights[:, 0, :n], ego_map_attention=weights[:, 0, n:n + m],
+            ego_agent_attention=weights[:, 0, :n], ego_map_attention=weights[:, 0, n:n + m], agent_rows=agent_rows,
         )
 
 

@@ -8,8 +8,8 @@ the same ``LossConfig`` weights and normalisation (causalvad/model/losses.py):
   plan_boundary, plan_collision, plan_lane_dir   VAD's three constraint losses; they read the GT map
                    and the GT vehicles (score 1) through ``constraint_inputs``, and the agents'
                    futures from the planner's own motion head
-  motion_reg, motion_cls   VAD's motion loss, each agent token matched to its own GT agent (the
-                   token *is* that agent: no Hungarian matching)
+  motion_reg, motion_cls   VAD's motion loss, each agent slot matched to the GT agent it holds
+                   (``outputs.agent_rows``: the token *is* that agent, no Hungarian matching)
 """
 
 from __future__ import annotations
@@ -32,17 +32,17 @@ from causalvad.model.losses import (
 )
 
 
-def identity_matches(box_mask: torch.Tensor) -> Matched:
-    """box_mask (B,N) -> every valid agent token matched to the GT agent in its own row."""
-    sample, row = box_mask.nonzero(as_tuple=True)
-    return Matched(sample, row, row)
+def slot_matches(agent_rows: torch.Tensor) -> Matched:
+    """agent_rows (B,Q) (the GT row of each slot, -1 empty) -> every filled slot matched to its own GT agent."""
+    sample, slot = (agent_rows >= 0).nonzero(as_tuple=True)
+    return Matched(sample, slot, agent_rows[sample, slot])
 
 
 def privileged_loss(outputs, targets: Targets, cfg: LossConfig) -> dict[str, torch.Tensor]:
     """Every weighted term by name, plus "total" (a scalar)."""
     dev = outputs.plan.device
     terms = {}
-    reg, mcls = motion_loss(outputs.motion_trajs_rel, outputs.motion_scores, identity_matches(targets.box_mask.to(dev)), targets, cfg)
+    reg, mcls = motion_loss(outputs.motion_trajs_rel, outputs.motion_scores, slot_matches(outputs.agent_rows), targets, cfg)
     terms["motion_reg"], terms["motion_cls"] = cfg.motion_reg * reg, cfg.motion_cls * mcls
     mask = targets.ego_future_mask.to(dev)
     plan = outputs.plan

@@ -34,6 +34,42 @@ ACCEL_SCALE_MPS2 = 5.0
 HISTORY_SCALE_M = 10.0
 
 
+def nearest_rows(valid: torch.Tensor, distance: torch.Tensor, slots: int) -> torch.Tensor:
+    """valid (B,N) bool, distance (B,N) m -> (B,slots) int64: the rows of the ``slots`` nearest valid
+    entries, nearest first, -1 in the slots left empty."""
+    b, n = valid.shape
+    d = distance.masked_fill(~valid, float("inf"))
+    if n < slots:
+        d = torch.cat([d, d.new_full((b, slots - n), float("inf"))], 1)
+    d, order = d.sort(dim=1, stable=True)
+    return torch.where(torch.isfinite(d[:, :slots]), order[:, :slots], torch.full_like(order[:, :slots], -1))
+
+
+def _gather_rows(x: torch.Tensor, rows: torch.Tensor, fill) -> torch.Tensor:
+    """x (B,N,...) and rows (B,S) (-1 = empty) -> (B,S,...) with ``fill`` in the empty slots."""
+    idx = rows.clamp(min=0).view(*rows.shape, *([1] * (x.ndim - 2))).expand(-1, -1, *x.shape[2:])
+    out = x.gather(1, idx)
+    empty = (rows < 0).view(*rows.shape, *([1] * (x.ndim - 2)))
+    return out.masked_fill(empty, fill)
+
+
+def fixed_slots(view: PrivilegedView, agent_slots: int, map_slots: int):
+    """The view cut or padded to ``agent_slots`` agents and ``map_slots`` map elements, each the
+    nearest to the ego (agents by centre, map elements by their nearest point), nearest first, so
+    every frame's outputs have the same shape (``predict`` stacks them, as VAD's fixed queries).
+    -> (view, agent_rows (B,Q), map_rows (B,M)): the GT row of each slot, -1 where empty."""
+    agent_rows = nearest_rows(view.box_mask.bool(), view.boxes[..., :2].float().norm(dim=-1), agent_slots)
+    map_rows = nearest_rows(view.map_mask.bool(), view.map_polylines.float().norm(dim=-1).min(-1)[0], map_slots)
+    cut = PrivilegedView(
+        boxes=_gather_rows(view.boxes, agent_rows, 0.0), velocities=_gather_rows(view.velocities, agent_rows, 0.0),
+        labels=_gather_rows(view.labels, agent_rows, -1), box_mask=agent_rows >= 0,
+        map_polylines=_gather_rows(view.map_polylines, map_rows, 0.0), map_labels=_gather_rows(view.map_labels, map_rows, -1),
+        map_mask=map_rows >= 0,
+        agent_history=None if view.agent_history is None else _gather_rows(view.agent_history, agent_rows, 0.0),
+    )
+    return cut, agent_rows, map_rows
+
+
 def agent_features(view: PrivilegedView, history_steps: int) -> torch.Tensor:
     """-> (B,N,AGENT_FEATURES + 3 H) float32 (module doc); padded rows are zeros."""
     boxes, vel = view.boxes.float(), view.velocities.float()
