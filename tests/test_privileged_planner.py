@@ -79,6 +79,9 @@ def test_agent_history_reaches_the_plan_and_no_agents_is_fine():
         pa, pb = model(collate([a]).inputs).plan, model(collate([b]).inputs).plan
         assert collate([a]).inputs.privileged.agent_history.shape == (1, 3, 4, 2)
         assert not torch.allclose(pa, pb)
+        blind = build_model(run_preset("privileged-smoke", ["model.privileged.read_history=false"])).eval()
+        blind.load_state_dict(model.state_dict())
+        assert torch.equal(blind(collate([a]).inputs).plan, blind(collate([b]).inputs).plan)
         empty = toy_sample(2, num_boxes=0)
         out = model(collate([empty]).inputs)
     assert torch.isfinite(out.plan).all()

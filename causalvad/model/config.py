@@ -170,6 +170,7 @@ class PrivilegedConfig:
     encoder_layers: int = 2               # self-attention layers over the agent and map tokens
     plan_layers: int = 1                  # ego-query cross-attention layers over [A'; M''; null]
     history_steps: int = 4                # agent past positions per token (0.5 s apart), when the batch has them
+    read_history: bool = True             # false: the tokens never read DrivingSample.agent_history (present state only)
 
 
 @dataclass

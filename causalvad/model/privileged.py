@@ -123,7 +123,7 @@ class PrivilegedPlanner(nn.Module):
         d, pc = cfg.embed_dim, cfg.privileged
         self.embed_dim = d
         self.k, self.t, self.c = cfg.num_modes, cfg.future_steps, cfg.num_commands
-        self.tokens = TokenEmbedding(d, pc.history_steps, use_ego_status=cfg.ego_status != "none")
+        self.tokens = TokenEmbedding(d, pc.history_steps, use_ego_status=cfg.ego_status != "none", read_history=pc.read_history)
         self.null = nn.Parameter(torch.zeros(1, 1, d))
         self.type_embed = nn.Embedding(3, d)  # agent / map / null: one attention reads all three
         self.encoder = SceneEncoder(d, cfg.num_heads, cfg.ffn_dim, cfg.dropout, pc.encoder_layers)

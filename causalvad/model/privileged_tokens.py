@@ -18,6 +18,8 @@ Ego token (5): vx / 10, vy / 10 (m/s), ax / 5, ay / 5 (m/s^2), yaw rate (rad/s).
 
 from __future__ import annotations
 
+import dataclasses
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -113,11 +115,12 @@ class TokenEmbedding(nn.Module):
     """PrivilegedView + ego status -> agent tokens (B,N,D), map tokens (B,M,D), ego token (B,D).
 
     ``use_ego_status`` False (``model.ego_status="none"``): the ego token is a learned constant,
-    nothing of the ego's motion reaches the planner."""
+    nothing of the ego's motion reaches the planner. ``read_history`` False
+    (``model.privileged.read_history=false``): the agent past is never read, even when present."""
 
-    def __init__(self, dim: int, history_steps: int, use_ego_status: bool):
+    def __init__(self, dim: int, history_steps: int, use_ego_status: bool, read_history: bool = True):
         super().__init__()
-        self.history_steps = history_steps
+        self.history_steps, self.read_history = history_steps, read_history
         self.agent = token_mlp(AGENT_FEATURES + 3 * history_steps, dim)
         self.map = token_mlp(MAP_FEATURES, dim)
         self.ego = token_mlp(EGO_FEATURES, dim) if use_ego_status else None
@@ -125,6 +128,8 @@ class TokenEmbedding(nn.Module):
         nn.init.normal_(self.ego_query, std=0.02)
 
     def forward(self, view: PrivilegedView, ego_status: torch.Tensor):
+        if not self.read_history:  # the ablation: the same columns, always flagged unknown
+            view = dataclasses.replace(view, agent_history=None)
         agents = self.agent(agent_features(view, self.history_steps))
         map_tokens = self.map(map_features(view))
         ego = self.ego_query.expand(ego_status.shape[0], -1)
