@@ -42,11 +42,11 @@ def train_pairs(tmp_path_factory):
     return _pairs(tmp_path_factory.mktemp("pairs_train"), seed=1, speed0=10.0)
 
 
-def _cfg(steps, pairs=None, share=0.25):
+def _cfg(steps, pairs=None, share=0.25, preset="privileged-smoke"):
     overrides = [f"train.max_steps={steps}", "train.batch_size=2", "train.checkpoint_every_steps=2", "train.threads=1"]
     if pairs is not None:
         overrides += [f"train.pairs={pairs}", f"train.pair_share={share}"]
-    return run_preset("privileged-smoke", overrides)
+    return run_preset(preset, overrides)
 
 
 def test_the_share_replaces_frames_by_both_arms_and_holds_the_budget(world, train_pairs):
@@ -74,9 +74,10 @@ def test_too_few_pairs_is_an_error_naming_the_share(world, train_pairs):
         mix_pairs(base, list(range(16)), _cfg(4, train_pairs, share=0.9).train, world)
 
 
-def test_a_run_with_pairs_keeps_the_schedule_and_records_both_stores(world, train_pairs, tmp_path):
-    plain = train(_cfg(10), world, tmp_path / "plain", progress=False)
-    mixed = train(_cfg(10, train_pairs), world, tmp_path / "mixed", progress=False)
+@pytest.mark.parametrize("preset", ["privileged-smoke", "smoke"])  # any family: the privileged planner and VAD
+def test_a_run_with_pairs_keeps_the_schedule_and_records_both_stores(world, train_pairs, tmp_path, preset):
+    plain = train(_cfg(10, preset=preset), world, tmp_path / "plain", progress=False)
+    mixed = train(_cfg(10, train_pairs, preset=preset), world, tmp_path / "mixed", progress=False)
     assert plain["pairs"] is None
     assert mixed["steps"] == plain["steps"] == 10 and mixed["steps_per_epoch"] == plain["steps_per_epoch"] == 8
     assert json.loads((tmp_path / "mixed" / "summary.json").read_text())["pairs"]["pairs_sha256"] == pairs_sha256(train_pairs)
