@@ -16,12 +16,13 @@ from causalvad.world.exposure import ExposureConfig, exposure_stats
 from causalvad.world.stats import compare_world_stats, format_world_stats, format_world_stats_compare, world_stats
 from sample_factory import make_sample
 
-# (speed m/s, min future speed m/s, ego longitudinal acceleration m/s^2, context flags)
+# (speed m/s, min future speed m/s, ego longitudinal acceleration m/s^2, context flags); "alone":
+# no other cause in the frame (frame 3's lead and crossing traffic brake together, so neither is).
 FRAMES = [
     (10.0, 8.5, 0.0, {"jaywalk", "crossing_pedestrian"}),  # 0 brakes, onset
     (10.0, 9.5, 0.0, {"jaywalk", "crossing_pedestrian"}),  # 1 drop 0.5: no braking
     (8.0, 5.0, -2.0, {"lead_braking"}),  # 2 brakes, ego braking already
-    (8.0, 6.9, -0.5, {"lead_braking"}),  # 3 brakes; -0.5 counts as braking (ego threshold inclusive)
+    (8.0, 6.9, -0.5, {"lead_braking", "crossing_traffic"}),  # 3 brakes; -0.5 counts as braking (inclusive)
     (6.0, 4.0, -0.4, {"cut_in", "intersection"}),  # 4 brakes, onset; a junction with no braking event
     (6.0, 5.0, 0.0, {"crossing_traffic", "intersection"}),  # 5 drop exactly 1.0: not braking (strict)
     (9.0, 9.0, 0.0, {"crosswalk"}),  # 6 paint, nobody on it
@@ -36,10 +37,10 @@ EXPECTED = {
     "p_expert_brakes_given_ego_not_braking": 0.5,
     # name: (frames, brakes, onsets)
     **{f"{name}_{what}": n for name, counts in {
-        "jaywalk": (2, 1, 1), "lead_braking": (2, 2, 0), "cut_in": (1, 1, 1), "crossing_traffic": (1, 0, 0),
-        "crossing_pedestrian": (3, 1, 1), "crosswalk_no_ped": (2, 1, 1), "junction_no_event": (1, 1, 1),
+        "jaywalk": (2, 1, 1, 1), "lead_braking": (2, 2, 0, 1), "cut_in": (1, 1, 1, 1), "crossing_traffic": (2, 1, 0, 0),
+        "crossing_pedestrian": (3, 1, 1, 1), "crosswalk_no_ped": (2, 1, 1), "junction_no_event": (1, 1, 1),
         "barriers_no_cones": (1, 1, 1), "no_agent_cause": (3, 2, 1)}.items()
-       for what, n in zip(("frames", "brakes", "onsets"), counts)},
+       for what, n in zip(("frames", "brakes", "onsets", "brakes_alone"), counts)},
 }
 FLAGS = ("jaywalk", "crossing_pedestrian", "lead_braking", "cut_in", "crossing_traffic", "intersection", "crosswalk",
          "barriers", "cones")
@@ -79,7 +80,7 @@ def test_thresholds_are_config_values(tmp_path):
     # Drops > 0.4 m/s: frames 0, 1, 2, 3, 4, 5, 7, 8; accelerations <= -1.5: frame 2 only.
     assert looser["expert_brakes"] == 8 and looser["ego_braking"] == 1 and looser["onsets"] == 7
     assert (looser["jaywalk_brakes"], looser["jaywalk_onsets"]) == (2, 2)
-    assert (looser["crossing_traffic_brakes"], looser["lead_braking_onsets"]) == (1, 1)
+    assert (looser["crossing_traffic_brakes"], looser["lead_braking_onsets"]) == (2, 1)
     with pytest.raises(ConfigError, match="expert_brake_mps"):
         ExposureConfig(expert_brake_mps=0.0).validate()
     with pytest.raises(ConfigError, match="ego_brake_mps2"):

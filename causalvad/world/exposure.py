@@ -22,6 +22,10 @@ correlate *without* its cause:
   <name>_brakes: of those, frames where the expert brakes (the cause's *exposure*: frames where it
     acts on the expert; for a correlate: braking that something else explains)
   <name>_onsets: of those, frames where the ego is not yet braking
+  <cause>_brakes_alone (causes only): frames where the expert brakes with it and no other cause is
+    present (a jaywalker is a crossing pedestrian: those two count as one cause here); the
+    default world's causes meet at junctions, where each one's ``_brakes`` also counts braking
+    for the others
 
 Correlates without a cause: ``crosswalk_no_ped`` (crosswalk paint in range, nobody crossing the
 route), ``junction_no_event`` (junction in range, no braking lead and no crossing traffic),
@@ -71,7 +75,8 @@ TOTAL_ROWS = (
     ("p_expert_brakes_given_ego_not_braking", "{:.3f}"),
 )
 EXPOSURE_ROWS = TOTAL_ROWS + tuple((f"{name}_{what}", "{:.0f}") for name in CAUSES + CORRELATES
-                                   for what in ("frames", "brakes", "onsets"))
+                                   for what in ("frames", "brakes", "onsets") + (("brakes_alone",) if name in CAUSES else ()))
+PEDESTRIAN_CAUSES = ("jaywalk", "crossing_pedestrian")  # a jaywalker is a crossing pedestrian
 
 
 def braking_events(context: list[dict], ego_status: np.ndarray, cfg: ExposureConfig | None = None):
@@ -123,4 +128,8 @@ def exposure_stats(data: dict, cfg: ExposureConfig | None = None) -> dict:
         out[f"{name}_frames"] = int(where.sum())
         out[f"{name}_brakes"] = int((where & expert).sum())
         out[f"{name}_onsets"] = int((where & onset).sum())
+        if name in CAUSES:
+            same = PEDESTRIAN_CAUSES if name in PEDESTRIAN_CAUSES else (name,)
+            others = [present[o] for o in CAUSES if o not in same]
+            out[f"{name}_brakes_alone"] = int((where & expert & ~np.logical_or.reduce(others)).sum())
     return out
