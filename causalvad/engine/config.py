@@ -107,9 +107,9 @@ def check_train_config(cfg: TrainConfig) -> None:
         bad("holdout_fraction", "a fraction in (0, 1) of the train scenes, e.g. 0.05")
 
 
-# The privileged planner (~160 k parameters, no sensors): 25 epochs of batch 32 (issue 28's token
-# planner was trained 25 epochs); queue_length 1, it reads no previous frame.
-PRIVILEGED_NANO_TRAIN = TrainConfig(epochs=25, batch_size=32, warmup_steps=100, log_every_steps=25, checkpoint_every_steps=500,
+# The privileged planner (~160 k parameters, no sensors): 12 epochs of batch 32 (3000 steps, ~0.3 s each on
+# one loaded core); lr 1e-3 (a small transformer from scratch); queue_length 1: it reads no previous frame.
+PRIVILEGED_NANO_TRAIN = TrainConfig(epochs=12, batch_size=32, warmup_steps=100, log_every_steps=25, checkpoint_every_steps=500,
                                     max_val_samples=500, queue_length=1, lr=1e-3)
 
 

@@ -348,8 +348,11 @@ def _privileged_smoke() -> ModelConfig:
 
 
 def _privileged_nano() -> ModelConfig:
-    # ~160 k parameters: 64-d, 2 encoder layers, 1 planning layer; positions L1 as nano
-    return replace(_nano(), arch="privileged", privileged=PrivilegedConfig(encoder_layers=2, plan_layers=1))
+    # ~160 k parameters: 64-d, 2 encoder layers, 1 planning layer; positions L1 as nano. Slots: 40 agents and
+    # 20 map elements (the default nano world holds at most 34 agents and 20 map elements in range per frame:
+    # none is cut); every slot costs compute (50 + 30 slots: 0.46 s per batch-32 step on one loaded core, 32 + 24: 0.26 s)
+    return replace(_nano(), arch="privileged", num_object_queries=40, num_map_queries=20,
+                   privileged=PrivilegedConfig(encoder_layers=2, plan_layers=1))
 
 
 PRESETS = {"smoke": _smoke, "nano": _nano, "tiny": _tiny,
