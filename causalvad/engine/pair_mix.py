@@ -124,7 +124,12 @@ def check_same_scm(data_dir, pairs_dir) -> bool:
     world = _world_config_dict(data_dir)
     if not isinstance(recorded, dict) or world is None:
         return False
-    if to_dict(from_dict(WorldConfig, recorded)) != world:
+    try:
+        recorded = to_dict(from_dict(WorldConfig, recorded))
+    except ConfigError as e:
+        raise ConfigError(f"train.pairs={pairs_dir}: pairs.json's world_config does not fit this version's world ({e}); "
+                          "redraw the pairs with this version (`causalvad interventions`)") from None
+    if recorded != world:
         raise ConfigError(f"train.pairs={pairs_dir} was drawn from another world than {data_dir} (pairs.json's "
                           f"world_config differs from {data_dir}/train/manifest.json's): the interventional control's "
                           "pairs must come from the train SCM (`causalvad interventions --data` the train world)")
