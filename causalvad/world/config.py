@@ -9,8 +9,9 @@ expert's causal mechanism (what makes it brake, turn or slow down) never depends
 See ``causalvad.world.latents`` for exactly what each knob does.
 
 ``decorrelated=true`` turns the world into the *oracle world* (``causalvad.world.oracle``):
-train/val keep every cause's rate under the knobs but draw the causes independently of each
-other; the counterfactual suites are unchanged. It is not a knob (not in ``KNOBS``, not in the
+train/val keep every cause's exposure under the knobs but let no map correlate travel with a
+cause (``oracle_mode``: "exposure", the default, or "marginals", the first oracle, which keeps
+the latent marginals and loses exposure); the counterfactual suites are unchanged. It is not a knob (not in ``KNOBS``, not in the
 samples' context knobs); a decorrelated store's frames carry ``scene_decorrelated: true``.
 """
 
@@ -24,6 +25,7 @@ TRAIN_SPLITS = ("train", "val")
 COUNTERFACTUAL_SPLITS = ("cf_empty_intersection", "cf_midblock_brake", "cf_jaywalk", "cf_cones_alone", "cf_cut_in")
 SPLITS = TRAIN_SPLITS + COUNTERFACTUAL_SPLITS
 SENSORS = ("raster", "camera")
+ORACLE_MODES = ("exposure", "marginals")
 KNOBS = ("ego_inertia", "straight_bias", "intersection_decel", "co_occurrence", "map_inertia")
 
 
@@ -64,6 +66,12 @@ class WorldConfig:
     # The oracle world (the audit's positive control): train/val latents drawn as a product of
     # the default world's marginals, so no confounder survives; see causalvad.world.oracle.
     decorrelated: bool = False
+    # Which oracle ``decorrelated=true`` draws: "exposure" (default) keeps each cause's exposure
+    # (frames where it acts on the expert) and lets no map correlate travel with it
+    # (causalvad.world.oracle_exposure); "marginals" is the first oracle, a product of the
+    # latent families' marginals, which loses exposure (causalvad.world.oracle).
+    oracle_mode: str = "exposure"
+
 
     # Expert and simulation.
     sim_hz: int = 10  # kinematic-bicycle / agent integration rate; samples are taken at 2 Hz
@@ -79,6 +87,8 @@ class WorldConfig:
                 raise ConfigError(f"world config field {name!r} is {value!r}; expected a number in [0, 1]")
         if not isinstance(self.decorrelated, bool):
             raise ConfigError(f"world config field 'decorrelated' is {self.decorrelated!r}; expected true or false")
+        if self.oracle_mode not in ORACLE_MODES:
+            raise ConfigError(f"world config field 'oracle_mode' is {self.oracle_mode!r}; expected one of {', '.join(ORACLE_MODES)}")
         for name in ("num_train", "num_val", "num_cf"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"world config field {name!r} is {getattr(self, name)}; expected a count >= 0")

@@ -32,13 +32,13 @@ def generate_shard(cfg: WorldConfig, split: str, shard: int, num_samples: int) -
     """The ``num_samples`` DrivingSamples of shard ``shard`` of ``split`` (the oracle world's
     latents for train/val when ``cfg.decorrelated``; see ``causalvad.world.oracle``)."""
     from causalvad.world.frames import build_frames
-    from causalvad.world.oracle import decorrelated_latents
+    from causalvad.world.oracle import oracle_latents
     from causalvad.world.latents import draw_latents
     from causalvad.world.scenario import build_scene
     from causalvad.world.simulate import SceneFailed, run_scene
 
     oracle = bool(cfg.decorrelated) and split in TRAIN_SPLITS  # the suites keep their draws
-    draw = decorrelated_latents if oracle else draw_latents
+    draw = oracle_latents if oracle else draw_latents
     split_id = SPLITS.index(split)
     samples = []
     scene_no = 0
@@ -68,12 +68,23 @@ def generate_shard(cfg: WorldConfig, split: str, shard: int, num_samples: int) -
     return samples
 
 
+# Fields added since stores were first written, with their defaults.
+LATER_FIELDS = {"oracle_mode": "exposure"}
+
+
 def _meta_config(cfg: WorldConfig) -> dict:
-    """The config a manifest records. ``decorrelated`` only when true: stores written before
-    the field existed keep a matching meta, so they still resume and verify."""
+    """The config a manifest records. ``decorrelated`` only when true, and each of
+    ``LATER_FIELDS`` only when it differs from its default or shapes the world (``oracle_mode``
+    of a decorrelated world): stores written before the fields existed keep a matching meta,
+    so they still resume and verify, and an oracle store of the first oracle never resumes
+    into the second."""
     config = to_dict(cfg)
     if not config.get("decorrelated"):
         config.pop("decorrelated", None)
+        config.pop("oracle_mode", None)
+    for name, default in LATER_FIELDS.items():
+        if name in config and config[name] == default and not (name == "oracle_mode" and config.get("decorrelated")):
+            config.pop(name)
     return config
 
 

@@ -76,9 +76,24 @@ class Latents:
     cones: bool
     construction_vehicle: bool
     num_frames: int
+    # The exposure-preserving oracle only (``world.oracle_exposure``; unset everywhere else):
+    # where the drawn causes' own road had its junction centre and its crosswalks, in metres
+    # along the route from the ego's start (a crosswalk off that route: None); the braking lead
+    # times its braking to that virtual junction (``brake_at_anchor``) and the pedestrians that
+    # would have crossed at those crosswalks cross the route there (``cross_at_anchor``), with
+    # no junction and no paint on the map.
+    anchor_junction_m: float | None = None
+    anchor_crosswalks_m: tuple | None = None
+    brake_at_anchor: bool = False
+    cross_at_anchor: bool = False
 
     def as_context(self) -> dict:
-        return {f"scene_{k}": v for k, v in self.__dict__.items() if k not in ("split", "road_type", "arms", "num_frames", "density", "weather", "maneuver")}
+        # The oracle's anchor flags enter the context only when true and its distances never,
+        # so the default world's frames (and shard bytes) stay as they were.
+        return {f"scene_{k}": v for k, v in self.__dict__.items()
+                if k not in ("split", "road_type", "arms", "num_frames", "density", "weather", "maneuver",
+                             "anchor_junction_m", "anchor_crosswalks_m")
+                and not (k in ("brake_at_anchor", "cross_at_anchor") and not v)}
 
 
 MIDBLOCK_SUITES = ("cf_midblock_brake", "cf_jaywalk", "cf_cut_in")  # their cause happens away from junctions

@@ -1,5 +1,9 @@
 """The oracle world: the default world's marginals with its confounding correlations removed.
 
+``oracle_latents`` draws an oracle scene's latents by ``WorldConfig.oracle_mode``: "exposure"
+(the default) with ``causalvad.world.oracle_exposure`` (each cause's exposure kept), "marginals"
+with ``decorrelated_latents`` below, the first oracle, described in the rest of this docstring.
+
 The positive control of the causal audit. ``WorldConfig.decorrelated=true`` makes the
 ``train`` and ``val`` splits draw their latents with ``decorrelated_latents`` instead of
 ``latents.draw_latents``; the counterfactual suites, the road / agent layout
@@ -55,6 +59,15 @@ from causalvad.world.latents import Latents, draw_latents
 
 JUNCTIONS = ("intersection", "t_junction")
 FAMILIES = ("road", "braking", "pedestrians", "barriers", "cones", "cut_in")  # draws A..F, in rng order
+
+
+def oracle_latents(rng: np.random.Generator, cfg: WorldConfig, split: str, num_frames: int) -> Latents:
+    """The latents of one oracle scene of ``split`` (``train`` or ``val``) by ``cfg.oracle_mode``."""
+    if getattr(cfg, "oracle_mode", "exposure") == "marginals":
+        return decorrelated_latents(rng, cfg, split, num_frames)
+    from causalvad.world.oracle_exposure import exposure_latents
+
+    return exposure_latents(rng, cfg, split, num_frames)
 
 
 def decorrelated_latents(rng: np.random.Generator, cfg: WorldConfig, split: str, num_frames: int) -> Latents:

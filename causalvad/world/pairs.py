@@ -209,8 +209,13 @@ def _draw_base(rng, cfg: WorldConfig, pcfg: PairsConfig, iv):
 
     draw = draw_latents
     if getattr(cfg, "decorrelated", False):
-        from causalvad.world.oracle import decorrelated_latents as draw
+        from causalvad.world.oracle import oracle_latents as draw
     base = iv.base
+    force = dict(base.force)
+    if force.get("ped_at_crosswalk") is False:  # the exposure oracle's crosswalk pedestrians cross at its anchor
+        force["cross_at_anchor"] = False
+    if force.get("lead_braking") is False:
+        force["brake_at_anchor"] = False
     for redraw in range(pcfg.base_tries):
         num_frames = int(rng.integers(cfg.min_frames, cfg.max_frames + 1))
         latents = draw(rng, cfg, "val", num_frames)
@@ -218,7 +223,7 @@ def _draw_base(rng, cfg: WorldConfig, pcfg: PairsConfig, iv):
             continue
         if base.crosswalk and not (latents.road_type in JUNCTIONS or latents.midblock_crosswalk):
             continue
-        scene = build_scene(rng, cfg, dataclasses.replace(latents, equilibrium_start=True, **base.force))
+        scene = build_scene(rng, cfg, dataclasses.replace(latents, equilibrium_start=True, **force))
         lead = lead_index(scene)
         if base.lead and (lead is None or scene.specs[lead].s0 - scene.s0 > 30.0):
             continue  # no lead, or one that will not be in range (an equilibrium start keeps the gap)

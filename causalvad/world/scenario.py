@@ -197,8 +197,11 @@ def build_scene(rng: np.random.Generator, cfg: WorldConfig, latents: Latents) ->
         s_lead = s0 + EGO_HALF_FRONT + gap + 2.3
         schedule = None
         if latents.lead_braking:
-            if junction_s is not None and latents.event_at_junction:
-                t_brake = max(0.5, (junction_s - JUNCTION_HALF - 12.0 - s_lead) / lead_speed)
+            brake_junction = junction_s if latents.event_at_junction else None
+            if latents.brake_at_anchor and latents.anchor_junction_m is not None:  # the oracle: a virtual junction
+                brake_junction = s0 + latents.anchor_junction_m
+            if brake_junction is not None:
+                t_brake = max(0.5, (brake_junction - JUNCTION_HALF - 12.0 - s_lead) / lead_speed)
                 t_brake = min(t_brake, t_frames[1])
             else:
                 t_brake = rng.uniform(t_frames[0], t_frames[1] + 0.5)
@@ -377,7 +380,9 @@ def _add_pedestrians(rng, scene: Scene, specs, steps, dt, t_frames, ego_s_at):
             add(path, 0.0, v, t_start, role)
 
     n_cross = int(rng.integers(1, 4))
-    if road.crosswalks and lat.ped_at_crosswalk:
+    if lat.cross_at_anchor and lat.anchor_crosswalks_m:
+        _cross_at_anchor(rng, scene, n_cross, crossing_path, timed_crossing, add, t_frames)
+    elif road.crosswalks and lat.ped_at_crosswalk:
         # Crosswalks on the ego's route (ahead of its start), others as decoration.
         ahead = []
         for cw in road.crosswalks:
@@ -410,3 +415,23 @@ def _add_pedestrians(rng, scene: Scene, specs, steps, dt, t_frames, ego_s_at):
         xy_a, _ = route.pose(s, d)
         xy_b, _ = route.pose(s + rng.choice([-1, 1]) * 40.0, d)
         add(Path(np.stack([xy_a, xy_b]), spacing=0.5), 0.0, rng.uniform(0.8, 1.5), 0.0, "sidewalk")
+
+
+def _cross_at_anchor(rng, scene: Scene, n_cross: int, crossing_path, timed_crossing, add, t_frames) -> None:
+    """The oracle's crosswalk pedestrians (``Latents.cross_at_anchor``): drawn as the default
+    world draws them at its crosswalks (the branch above), but each crosses the ego's route at
+    the distance from the ego's start where its crosswalk lay on the causes' own road
+    (``Latents.anchor_crosswalks_m``), with no paint there; one at a crosswalk off that road's
+    route is not placed (it would not have crossed the ego's route)."""
+    places = list(scene.latents.anchor_crosswalks_m)
+    ahead = [i for i, m in enumerate(places) if m is not None and m > 10]  # as ``s_cw > s0 + 10`` above
+    for j in range(n_cross):
+        pick = ahead[0] if ahead and (j == 0 or rng.random() < 0.5) else int(rng.integers(len(places)))
+        if places[pick] is None:
+            continue
+        xy, yaw = scene.route.pose(scene.s0 + places[pick] + rng.uniform(-0.8, 0.8), LANE_WIDTH / 2)  # the road centre line
+        path = crossing_path(xy, np.array([-np.sin(yaw), np.cos(yaw)]), HALF_WIDTH)
+        if pick in ahead and rng.random() < 0.8:
+            timed_crossing(path, "pedestrian", earliest=0.5 * j)
+        else:
+            add(path, 0.0, rng.uniform(1.0, 1.6), rng.uniform(0, t_frames[1] + 2), "pedestrian")

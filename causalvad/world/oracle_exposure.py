@@ -1,0 +1,118 @@
+"""The exposure-preserving oracle: each cause acts on the expert as often as in the default world,
+and no map correlate travels with it (``WorldConfig.decorrelated=true``, ``oracle_mode="exposure"``).
+
+Why a second oracle: the first (``causalvad.world.oracle``, ``oracle_mode="marginals"``) keeps
+the latent marginals but not *exposure*, the frames where a cause acts on the expert. On the nano
+world (seed 0, train) its jaywalker frames fell 42 -> 11, pedestrians crossing the route
+1,318 -> 617 (those who lost their crosswalk walked the sidewalk) and braking-lead frames rose
+45 -> 191 (leads braked at random times instead of before a junction, mostly in the 2 s of
+history). A control that sees less of a cause than the planner it judges cannot show that the
+cause is learnable.
+
+How: two default draws from the same rng, ``draw_latents`` under the configured knobs.
+
+* A, the *causes*: the scene's first draw, the very latents the default world draws for this
+  scene (same seed, same shard, same scene number: common random numbers, so the two worlds'
+  exposures differ by little more than the layouts' noise). From A: pedestrians, jaywalker,
+  lead braking, cut-in, cones, and the scene's dynamics (density, weather, cruise, equilibrium
+  start, so ego inertia is as in the default world).
+* B, the *map*: road type, manoeuvre, arms, mid-block crosswalk; barriers and their
+  construction vehicle (a correlate of cones, placed apart: ``coupled=False``); and crossing
+  traffic, which needs B's junction (physics, not confounding: drawn with the road at the
+  default world's rate given a junction, so its exposure is kept too).
+
+A's causes keep their timing without their correlate, through virtual anchors: where A's road
+had its junction centre and its crosswalks, in metres along its route from the ego's start,
+laid out as ``build_scene`` lays out A's road (``Latents.anchor_junction_m``,
+``anchor_crosswalks_m``; the crosswalks' reach drawn for the scene's own manoeuvre, see
+``_crosswalk_anchors``). A lead that A timed to its junction brakes as before that junction
+(``brake_at_anchor``), and pedestrians A sent across its crosswalks cross B's route at those
+distances (``cross_at_anchor``, ``scenario._cross_at_anchor``): no junction and no paint travel
+with them.
+
+What stays correlated, on purpose: crossing traffic with junctions (it needs one); pedestrians
+on B's real crosswalks only by chance (independent placement); turns with junctions and curves
+(the road); the causes with each other as in the default world (A's joint law), which is no
+map correlate.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from causalvad.world.config import TRAIN_SPLITS, WorldConfig
+from causalvad.world.latents import Latents, draw_latents
+from causalvad.world.roads import JUNCTION_HALF, junction_road
+from causalvad.world.scenario import FUTURE_S, HISTORY_S
+
+JUNCTIONS = ("intersection", "t_junction")
+
+
+def _reach(rng: np.random.Generator, cruise: float, num_frames: int, maneuver: str) -> float:
+    """build_scene's distance (m) from the ego's start to its junction box / bend: a share
+    ``frac`` of the cruise distance, early for turns (the expert slows down for them)."""
+    total = HISTORY_S + (num_frames - 1) * 0.5 + FUTURE_S
+    frac = rng.uniform(0.05, 0.3) if maneuver != "straight" else rng.uniform(0.3, 0.6)
+    return float(cruise * total * frac * 0.85)
+
+
+def _junction_anchor(rng: np.random.Generator, causes: Latents) -> float:
+    """Where ``causes``' own junction centre lay (m along the route from the ego's start), its
+    reach drawn for ``causes``' own manoeuvre: the lead timed its braking to that junction."""
+    return float(JUNCTION_HALF + _reach(rng, causes.cruise, causes.num_frames, causes.maneuver))
+
+
+def _crosswalk_anchors(rng: np.random.Generator, causes: Latents, maneuver: str) -> tuple | None:
+    """Where ``causes``' own road had its crosswalks, in metres along its route from the ego's
+    start, as ``build_scene`` lays them out (a crosswalk off that route: None), or None without
+    one. The reach is drawn for the scene's own ``maneuver``: a turning scene reaches its turn
+    early, where the ego slows down, and the crossings are timed to the ego's cruise, so on
+    the nano world this keeps the crossing pedestrians' exposure (causes' manoeuvre: -21 %)."""
+    junction = causes.road_type in JUNCTIONS
+    if not (junction or causes.midblock_crosswalk):
+        return None
+    reach = _reach(rng, causes.cruise, causes.num_frames, maneuver)
+    if not junction:  # a mid-block crossing, a share u of the reach back from the road origin / bend
+        u = rng.uniform(0.3, 0.7) if causes.road_type == "curve" else rng.uniform(0.0, 0.6)
+        return (float(reach * (1.0 - u)),)
+    road = junction_road(0.0, causes.arms)
+    route = road.routes[causes.maneuver]
+    s0 = float(route.project(np.array([0.0, 0.0]))[0]) - JUNCTION_HALF - reach
+    places = []
+    for cw in road.crosswalks:  # in the road's order: build_scene's "ahead[0]" is the first on the route
+        s_cw, d_cw = route.project(cw.centre)
+        places.append(float(s_cw) - s0 if abs(float(d_cw)) < 4 else None)
+    return tuple(places)
+
+
+def exposure_latents(rng: np.random.Generator, cfg: WorldConfig, split: str, num_frames: int) -> Latents:
+    """The latents of one exposure-preserving oracle scene of ``split`` (``train`` or ``val``).
+
+    Consumes two ``draw_latents`` draws (causes A, then map B) and then at most three uniforms
+    for the anchors, so it depends only on the rng state. See the module docstring.
+    """
+    if split not in TRAIN_SPLITS:
+        raise ValueError(f"decorrelated latents are drawn for the splits {', '.join(TRAIN_SPLITS)} only, got split {split!r} "
+                         "(the counterfactual suites keep their own draws)")
+    causes = draw_latents(rng, cfg, split, num_frames)
+    road = draw_latents(rng, cfg, split, num_frames)
+    brake_at_anchor = bool(causes.lead_braking and causes.event_at_junction)
+    cross_at_anchor = bool(causes.pedestrians and causes.ped_at_crosswalk)
+    junction_m = _junction_anchor(rng, causes) if brake_at_anchor else None
+    crosswalks_m = _crosswalk_anchors(rng, causes, road.maneuver) if cross_at_anchor else None
+    crossing = bool(road.crossing_traffic and road.road_type in JUNCTIONS)
+    return dataclasses.replace(
+        causes,
+        road_type=road.road_type, maneuver=road.maneuver, arms=road.arms, midblock_crosswalk=road.midblock_crosswalk,
+        coupled=False,  # build_scene: cones get their own stretch of road, apart from the barriers
+        ped_at_crosswalk=False,  # A's crosswalk pedestrians cross at the anchor instead
+        event_at_junction=False,  # never timed to B's junction: A's timing goes by the anchor
+        crossing_traffic=crossing,
+        lead_braking=bool(causes.lead_braking),
+        barriers=bool(road.barriers), construction_vehicle=bool(road.construction_vehicle),
+        anchor_junction_m=junction_m, anchor_crosswalks_m=crosswalks_m,
+        brake_at_anchor=brake_at_anchor and junction_m is not None,
+        cross_at_anchor=cross_at_anchor and crosswalks_m is not None,
+    )
