@@ -26,6 +26,7 @@ COUNTERFACTUAL_SPLITS = ("cf_empty_intersection", "cf_midblock_brake", "cf_jaywa
 SPLITS = TRAIN_SPLITS + COUNTERFACTUAL_SPLITS
 SENSORS = ("raster", "camera")
 ORACLE_MODES = ("exposure", "marginals")
+COMMAND_SOURCES = ("future", "route")  # causalvad.world.command
 KNOBS = ("ego_inertia", "straight_bias", "intersection_decel", "co_occurrence", "map_inertia")
 
 
@@ -72,6 +73,11 @@ class WorldConfig:
     # latent families' marginals, which loses exposure (causalvad.world.oracle).
     oracle_mode: str = "exposure"
 
+    # Navigation command (causalvad.world.command): "future" is VAD's +-2 m rule on the sample's
+    # own expert future (default); "route" the same rule on the route point the ego reaches at
+    # its current speed in route_command_horizon_s seconds, so it never reads the response.
+    command_source: str = "future"
+    route_command_horizon_s: float = 3.0
 
     # Expert and simulation.
     sim_hz: int = 10  # kinematic-bicycle / agent integration rate; samples are taken at 2 Hz
@@ -89,6 +95,10 @@ class WorldConfig:
             raise ConfigError(f"world config field 'decorrelated' is {self.decorrelated!r}; expected true or false")
         if self.oracle_mode not in ORACLE_MODES:
             raise ConfigError(f"world config field 'oracle_mode' is {self.oracle_mode!r}; expected one of {', '.join(ORACLE_MODES)}")
+        if self.command_source not in COMMAND_SOURCES:
+            raise ConfigError(f"world config field 'command_source' is {self.command_source!r}; expected one of {', '.join(COMMAND_SOURCES)}")
+        if not isinstance(self.route_command_horizon_s, (int, float)) or not self.route_command_horizon_s > 0:
+            raise ConfigError(f"world config field 'route_command_horizon_s' is {self.route_command_horizon_s!r}; expected seconds > 0")
         for name in ("num_train", "num_val", "num_cf"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"world config field {name!r} is {getattr(self, name)}; expected a count >= 0")

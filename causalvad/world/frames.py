@@ -48,10 +48,10 @@ from causalvad.geometry import (
     X_MIN,
     Y_MAX,
     Y_MIN,
-    command_from_future,
     resample_polyline,
 )
 from causalvad.world.agents import CLASS
+from causalvad.world.command import frame_command
 from causalvad.world.config import WorldConfig
 from causalvad.world.roads import JUNCTION_HALF
 from causalvad.world.simulate import SimulatedScene
@@ -225,7 +225,8 @@ def build_frames(sim: SimulatedScene, cfg: WorldConfig, split: str, scene_index:
             token=f"{scene_name}-{k:02d}", scene=scene_name, timestamp=0.5 * k,
             ego_pose=np.array([ego.xy[i, 0], ego.xy[i, 1], ego.yaw[i]]),
             ego_history=ego_history, ego_future=ego_future, ego_future_mask=np.ones(FUTURE_STEPS, dtype=bool),
-            ego_status=ego_status, can_bus=can, command=command_from_future(ego_future),
+            ego_status=ego_status, can_bus=can,
+            command=frame_command(cfg.command_source, ego_future, scene.route, ego.xy[i], ego.yaw[i], v, cfg.route_command_horizon_s),
             boxes=boxes, velocities=velocities, labels=labels,
             agent_future=agent_future, agent_future_yaw=agent_future_yaw,
             agent_future_mask=np.ones((len(idx), FUTURE_STEPS), dtype=bool),

@@ -69,7 +69,7 @@ def generate_shard(cfg: WorldConfig, split: str, shard: int, num_samples: int) -
 
 
 # Fields added since stores were first written, with their defaults.
-LATER_FIELDS = {"oracle_mode": "exposure"}
+LATER_FIELDS = {"oracle_mode": "exposure", "command_source": "future", "route_command_horizon_s": 3.0}
 
 
 def _meta_config(cfg: WorldConfig) -> dict:

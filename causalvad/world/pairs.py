@@ -40,6 +40,12 @@ Same past: the intervened arm replays the factual ego's track through step i_k +
 controls at the key step: ego history, status and CAN bus are identical) and the expert
 drives from there (``simulate_expert(replay=...)``), so it reacts 0.1 s after t_k.
 
+Same command: both arms carry the factual arm's navigation command. With the world's
+``command_source=future`` (VAD's +-2 m rule on each sample's own expert future) the intervened
+arm's own command could differ, and the input would then carry part of the response; it is
+kept in the intervened arm's context as ``own_command`` (0 right, 1 left, 2 straight). With
+``command_source=route`` the two are equal by construction (``causalvad.world.command``).
+
 Kept pairs, else dropped with a reason: ``scene_failed`` (no collision-free expert),
 ``intervened_removed`` (a repair removed the intervened agent: the expert would hit it),
 ``repair_mismatch`` (a repair removed another agent in one arm only), ``other_agent_changed``
@@ -65,7 +71,7 @@ from causalvad.geometry import FUTURE_STEPS
 from causalvad.world.config import WorldConfig
 from causalvad.world.interventions import INTERVENTIONS, JUNCTIONS, Factual, Unplaceable, crosswalk_ahead, lead_index
 
-GENERATOR = "causalvad.world.pairs/1"
+GENERATOR = "causalvad.world.pairs/2"  # /2: both arms carry the factual arm's command
 HORIZON_STEPS = 20  # the expert's look-ahead (2 s at 10 Hz) kept after the last future step
 
 
@@ -313,6 +319,11 @@ def make_pair(cfg: WorldConfig, pcfg: PairsConfig, name: str, shard: int, attemp
             sample.context["scene_decorrelated"] = True
         samples.append(sample.replace(token=f"{scene_name}-{arm}"))
     a, b = samples
+    # No leak through the command: with command_source=future each arm's command reads its own
+    # expert future, so the intervened arm's would carry part of the response. Both arms take
+    # the factual arm's; the intervened arm keeps its own in the context ("own_command").
+    b.context["own_command"] = int(b.command)
+    samples[1] = b = b.replace(command=a.command)
     for field in ("ego_pose", "ego_history", "ego_status", "can_bus"):
         if not np.array_equal(getattr(a, field), getattr(b, field)):  # the replay guarantees it
             raise RuntimeError(f"pair {scene_name}: field {field!r} differs between the arms (the ego's past must be shared)")
