@@ -147,3 +147,26 @@ def test_training_and_audit_pairs_must_not_share_a_seed_or_a_base_scene(tmp_path
         check_pairs_apart(train_pairs, same_scene)
     with pytest.raises(PairsOverlapError, match="are the same folder"):
         check_pairs_apart(train_pairs, train_pairs)
+
+
+def test_pairs_from_another_world_than_the_train_world_are_refused(tmp_path):
+    import dataclasses
+
+    from causalvad.config import to_dict
+    from causalvad.data.store import StoreWriter
+    from causalvad.world.config import world_preset
+
+    world_cfg = world_preset("smoke")
+    writer = StoreWriter(tmp_path / "world", "train", {"generator": "causalvad.world/1", "config": to_dict(world_cfg)}, num_shards=1)
+    writer.write_shard(0, [make_sample(i, scene=f"s-{i // 4}") for i in range(16)])
+    writer.finish()
+    pairs = _pairs(tmp_path / "pairs", seed=1, speed0=10.0)
+    index = json.loads((pairs / "pairs.json").read_text())
+    base = open_store(tmp_path / "world", "train")
+    for cfg, ok in ((world_cfg, True), (dataclasses.replace(world_cfg, seed=world_cfg.seed + 1), False)):
+        (pairs / "pairs.json").write_text(json.dumps({**index, "world_config": to_dict(cfg)}))
+        if ok:
+            assert mix_pairs(base, list(range(16)), _cfg(4, pairs).train, tmp_path / "world")[2]["same_scm_checked"]
+        else:
+            with pytest.raises(ConfigError, match="was drawn from another world than"):
+                mix_pairs(base, list(range(16)), _cfg(4, pairs).train, tmp_path / "world")
