@@ -38,10 +38,11 @@ ego frame at t=0) carries it, ``collate`` hands it on as ``PrivilegedView.agent_
 tokens read its last ``history_steps`` frames. A store without it (today's world generator does
 not write it yet; nuScenes) gives tokens whose history columns are flagged unknown and zero: the
 present box and velocity only, so a braking lead shows through its present speed alone.
+``model.privileged.read_history=false`` ignores it where present (the ablation).
 
 Slots: the tokens are cut or padded to ``num_object_queries`` agents and ``num_map_queries`` map
 elements, the nearest to the ego first (privileged_tokens.fixed_slots), so every frame's outputs
-have one shape, as VAD's queries (smoke 16 / 8, nano 50 / 30; an agent past the Q nearest is not seen).
+have one shape, as VAD's queries (smoke 16 / 8, nano 40 / 20; an agent past the Q nearest is not seen).
 
 Outputs are ``PrivilegedOutputs`` (``VADOutputs`` + ``agent_rows``): the detection and map fields hold the ground truth (boxes encoded as
 VAD's box code, class logits +-10, polylines normalised), one "layer"; so ``decode``, ``predict``,
