@@ -140,3 +140,11 @@ def test_agent_history_is_optional_in_the_contract_and_survives_the_store(tmp_pa
     writer = StoreWriter(tmp_path, "val", {"test": True}, num_shards=1)
     with pytest.raises(ValueError, match="'agent_history' is set on some samples"):
         writer.write_shard(0, mixed)
+
+
+def test_profile_counts_and_times_it_with_idm_as_its_causalvad():
+    from causalvad.engine.profile import profile
+
+    result = profile(run_preset("privileged-smoke"), repeats=1, warmup=0)
+    assert result["arch"] == "privileged" and result["overhead"]["parameters"] > 0
+    assert set(result["VAD"]["parameters"]) >= {"tokens", "encoder", "planning", "total"}

@@ -20,6 +20,10 @@ def parameter_counter(cfg: RunConfig):
         from causalvad.model.sparse.model import count_parameters as count_sparse
 
         return count_sparse
+    if cfg.model.arch == "privileged":
+        from causalvad.model.privileged import count_parameters as count_privileged
+
+        return count_privileged
     return count_parameters
 
 
@@ -41,6 +45,16 @@ def dummy_inputs(cfg: RunConfig, batch_size: int = 1):
         inputs.cam2ego = cam2ego.expand(b, 6, 4, 4).clone()
     else:
         inputs.raster = torch.rand(b, m.raster_channels, 100, 100)
+    if m.arch == "privileged":  # every slot filled: the planner's most expensive frame
+        from causalvad.data.batch import PrivilegedView
+
+        q, n = m.num_object_queries, m.num_map_queries
+        boxes = torch.cat([torch.rand(b, q, 2) * 20 - 10, torch.full((b, q, 4), 1.5), torch.zeros(b, q, 1)], -1)
+        inputs.privileged = PrivilegedView(
+            boxes=boxes, velocities=torch.zeros(b, q, 2), labels=torch.zeros(b, q, dtype=torch.int64),
+            box_mask=torch.ones(b, q, dtype=torch.bool), map_polylines=torch.rand(b, n, 20, 2) * 20 - 10,
+            map_labels=torch.zeros(b, n, dtype=torch.int64), map_mask=torch.ones(b, n, dtype=torch.bool),
+            agent_history=torch.zeros(b, q, 4, 2))
     return inputs
 
 
@@ -128,7 +142,8 @@ def profile(cfg: RunConfig, repeats: int = 10, compare_scis: bool = True, device
     counter = parameter_counter(cfg)
     variants = [("VAD", dataclasses.replace(cfg, scis=dataclasses.replace(cfg.scis, mode="none")))]
     if compare_scis:
-        variants.append(("CausalVAD", dataclasses.replace(cfg, scis=dataclasses.replace(cfg.scis, mode="both"))))
+        mode = "idm" if cfg.model.arch == "privileged" else "both"  # the privileged planner has no logits for PDM
+        variants.append(("CausalVAD", dataclasses.replace(cfg, scis=dataclasses.replace(cfg.scis, mode=mode))))
     inputs = dummy_inputs(cfg).to(device)
     for name, variant in variants:
         model = build_model(variant)
