@@ -64,8 +64,8 @@ class WorldConfig:
     intersection_decel: float = 1.0
     co_occurrence: float = 1.0
     map_inertia: float = 1.0
-    # The oracle world (the audit's positive control): train/val latents drawn as a product of
-    # the default world's marginals, so no confounder survives; see causalvad.world.oracle.
+    # The oracle world (the audit's positive control): train/val causes drawn apart from their
+    # map correlates, by oracle_mode; see causalvad.world.oracle.
     decorrelated: bool = False
     # Which oracle ``decorrelated=true`` draws: "exposure" (default) keeps each cause's exposure
     # (frames where it acts on the expert) and lets no map correlate travel with it
