@@ -76,7 +76,7 @@ def register(sub) -> None:
 def _cmd_drive(args) -> int:
     from causalvad.eval.evaluate import parse_perturb  # heavy: torch, and the world's simulator (scipy, shapely)
     from causalvad.sim.drive import format_drive, run_drive, write_drive_json  # heavy: scipy, shapely
-    from causalvad.sim.highway.drive import parse_sim
+    from causalvad.sim.highway.drive import parse_sim  # heavy: scipy, shapely
     from causalvad.world.pairs_store import read_world_config  # heavy: scipy, shapely
 
     if not str(args.out).endswith(".json"):

@@ -325,7 +325,7 @@ def _can_bus(ego_poses, i, messages, utimes, timestamp):
 def _objects(nusc, sample, samples, sample_index, i, g2l, cfg: ConvertConfig):
     from nuscenes.eval.detection.utils import (
         category_to_detection_name,
-    )  # optional: nuscenes-devkit, the [nuscenes] extra
+    )  # optional: nuscenes-devkit, the [nuscenes] extra  # optional: nuscenes-devkit, the [nuscenes] extra
 
     rot = g2l[:3, :3]
     rows = []

@@ -9,5 +9,6 @@ checkpoints, inference, profiling and the dictionary pipeline (stage 1 of SCIS f
   dictionary_pipeline.py stage 1 from a checkpoint and a store
   profile.py             parameters by stage and forward latency
 
-Imports: scis/, model/ (and model/sparse/), data/ and the base floor.
+Imports: world/ (the pairs folder, for the interventional control), scis/, model/ (and model/sparse/),
+data/ and the base floor.
 """

@@ -19,6 +19,11 @@ def build_model(cfg: RunConfig, dictionary=None, load_backbone_weights: bool = T
     """
     if cfg.model.arch == "sparsedrive":
         from causalvad.model.sparse.model import SparseDrive as Planner  # heavy: scipy
+    elif cfg.model.arch == "privileged":  # GT tokens, IDM only (causalvad/model/privileged.py)
+        from causalvad.model.privileged import PrivilegedPlanner as Planner  # heavy: scipy
+        from causalvad.model.privileged import check_scis  # heavy: scipy
+
+        check_scis(cfg.scis)
     else:
         from causalvad.model.vad import VAD as Planner  # heavy: scipy
 
@@ -43,6 +48,10 @@ def loss_function(cfg: RunConfig):
         from causalvad.model.sparse.losses import sparse_loss  # heavy: scipy
 
         return lambda outputs, targets: sparse_loss(outputs, targets, cfg.model)
+    if cfg.model.arch == "privileged":
+        from causalvad.model.privileged_loss import privileged_loss  # heavy: scipy
+
+        return lambda outputs, targets: privileged_loss(outputs, targets, cfg.model.loss)
     from causalvad.model.losses import vad_loss  # heavy: scipy
 
     return lambda outputs, targets: vad_loss(outputs, targets, cfg.model.loss)

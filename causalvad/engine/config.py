@@ -54,6 +54,10 @@ class TrainConfig:
     queue_length: int = 3
     select_on: str = "none"  # none | train_holdout (see the checkpoint protocol above)
     holdout_fraction: float = 0.05  # share of the train scenes held out when select_on=train_holdout
+    # the interventional control (engine/pair_mix.py): a pairs folder of `causalvad interventions` drawn from
+    # the train SCM; pair_share of the train frames are replaced by both arms of its pairs, same frame budget
+    pairs: str = ""  # "" = no pairs
+    pair_share: float = 0.175
 
 
 SELECT_ON = ("none", "train_holdout")
@@ -97,8 +101,16 @@ def check_train_config(cfg: TrainConfig) -> None:
     if cfg.select_on not in SELECT_ON:
         bad("select_on", "none (report the final checkpoint, no selection) or train_holdout (select on scenes "
                          "held out of train); selecting on val or any scored split is not offered")
+    if cfg.pairs and not 0.0 < cfg.pair_share < 1.0:
+        bad("pair_share", "a fraction in (0, 1) of the train frames replaced by pair arms, e.g. 0.175")
     if not (isinstance(cfg.holdout_fraction, (int, float)) and 0.0 < cfg.holdout_fraction < 1.0):
         bad("holdout_fraction", "a fraction in (0, 1) of the train scenes, e.g. 0.05")
+
+
+# The privileged planner (~160 k parameters, no sensors): 12 epochs of batch 32 (3000 steps, ~0.3 s each on
+# one loaded core); lr 1e-3 (a small transformer from scratch); queue_length 1: it reads no previous frame.
+PRIVILEGED_NANO_TRAIN = TrainConfig(epochs=12, batch_size=32, warmup_steps=100, log_every_steps=25, checkpoint_every_steps=500,
+                                    max_val_samples=500, queue_length=1, lr=1e-3)
 
 
 def train_preset(name: str) -> TrainConfig:
@@ -117,6 +129,9 @@ def train_preset(name: str) -> TrainConfig:
     # SparseDrive trains on the schedule of the VAD preset of its size
     for size in ("smoke", "nano", "tiny"):
         presets[f"sparse-{size}"] = presets[size]
+    # the privileged planner (GT tokens): smoke's steps; nano PRIVILEGED_NANO_TRAIN (sized below)
+    presets["privileged-smoke"] = presets["smoke"]
+    presets["privileged-nano"] = PRIVILEGED_NANO_TRAIN
     if name not in presets:
         raise ValueError(f"unknown train preset {name!r}; presets: {', '.join(presets)}")
     return presets[name]

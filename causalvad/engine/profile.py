@@ -11,10 +11,11 @@ import time
 
 import torch
 
-from causalvad.data.batch import Inputs
+from causalvad.data.batch import Inputs, PrivilegedView
 from causalvad.engine.build import build_model
 from causalvad.engine.precision import autocast, check_amp
 from causalvad.engine.run_config import RunConfig
+from causalvad.model.privileged import count_parameters as count_privileged
 from causalvad.model.sparse.model import count_parameters as count_sparse
 from causalvad.model.vad import count_parameters
 
@@ -23,6 +24,8 @@ def parameter_counter(cfg: RunConfig):
     """``count_parameters`` of ``cfg``'s planner (VAD's stages, or SparseDrive's: model/sparse/model.py)."""
     if cfg.model.arch == "sparsedrive":
         return count_sparse
+    if cfg.model.arch == "privileged":
+        return count_privileged
     return count_parameters
 
 
@@ -42,6 +45,15 @@ def dummy_inputs(cfg: RunConfig, batch_size: int = 1):
         inputs.cam2ego = cam2ego.expand(b, 6, 4, 4).clone()
     else:
         inputs.raster = torch.rand(b, m.raster_channels, 100, 100)
+    if m.arch == "privileged":  # every slot filled: the planner's most expensive frame
+
+        q, n = m.num_object_queries, m.num_map_queries
+        boxes = torch.cat([torch.rand(b, q, 2) * 20 - 10, torch.full((b, q, 4), 1.5), torch.zeros(b, q, 1)], -1)
+        inputs.privileged = PrivilegedView(
+            boxes=boxes, velocities=torch.zeros(b, q, 2), labels=torch.zeros(b, q, dtype=torch.int64),
+            box_mask=torch.ones(b, q, dtype=torch.bool), map_polylines=torch.rand(b, n, 20, 2) * 20 - 10,
+            map_labels=torch.zeros(b, n, dtype=torch.int64), map_mask=torch.ones(b, n, dtype=torch.bool),
+            agent_history=torch.zeros(b, q, 4, 2))
     return inputs
 
 
@@ -121,7 +133,8 @@ def profile(cfg: RunConfig, repeats: int = 10, compare_scis: bool = True, device
     counter = parameter_counter(cfg)
     variants = [("VAD", dataclasses.replace(cfg, scis=dataclasses.replace(cfg.scis, mode="none")))]
     if compare_scis:
-        variants.append(("CausalVAD", dataclasses.replace(cfg, scis=dataclasses.replace(cfg.scis, mode="both"))))
+        mode = "idm" if cfg.model.arch == "privileged" else "both"  # the privileged planner has no logits for PDM
+        variants.append(("CausalVAD", dataclasses.replace(cfg, scis=dataclasses.replace(cfg.scis, mode=mode))))
     inputs = dummy_inputs(cfg).to(device)
     for name, variant in variants:
         model = build_model(variant)

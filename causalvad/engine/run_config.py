@@ -13,7 +13,7 @@ from causalvad.errors import ConfigError
 from causalvad.model.config import ModelConfig, model_preset
 from causalvad.scis.config import SCISConfig
 
-PRESETS = ("smoke", "nano", "tiny", "sparse-smoke", "sparse-nano", "sparse-tiny")
+PRESETS = ("smoke", "nano", "tiny", "sparse-smoke", "sparse-nano", "sparse-tiny", "privileged-smoke", "privileged-nano")
 
 
 @dataclasses.dataclass
@@ -28,7 +28,8 @@ class RunConfig:
 
 def run_preset(name: str, overrides: typing.Iterable[str] = ()) -> RunConfig:
     """The preset ``name`` (smoke | nano | tiny, or sparse-smoke | sparse-nano | sparse-tiny: SparseDrive
-    at those sizes, model.arch=sparsedrive) with ``key=value`` overrides applied."""
+    at those sizes, model.arch=sparsedrive; privileged-smoke | privileged-nano: the GT-token planner,
+    model.arch=privileged) with ``key=value`` overrides applied."""
     if name not in PRESETS:
         raise ConfigError(f"unknown preset {name!r}; presets: {', '.join(PRESETS)}")
     cfg = RunConfig(preset=name, model=model_preset(name), train=train_preset(name), scis=SCISConfig())

@@ -150,7 +150,7 @@ def accumulate(gt: BoxArrays, pred: BoxArrays, class_index: int, dist_ths: Seque
     from nuscenes.eval.common.utils import cummean  # optional: nuscenes-devkit, the [nuscenes] extra
     from nuscenes.eval.detection.data_classes import (
         DetectionMetricData,
-    )  # optional: nuscenes-devkit, the [nuscenes] extra
+    )  # optional: nuscenes-devkit, the [nuscenes] extra  # optional: nuscenes-devkit, the [nuscenes] extra
 
     class_name = DETECTION_CLASSES[class_index]
     g_rows = np.flatnonzero(gt.labels == class_index)

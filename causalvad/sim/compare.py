@@ -34,6 +34,7 @@ import numpy as np
 
 from causalvad.eval.bootstrap import DEFAULT_REPLICATES, Estimand, difference_interval, interval, ratio
 from causalvad.jsonfile import read_json
+from causalvad.sim.profile import profile_names
 
 ROUTE_KEYS = ("split", "world_seed", "reactive", "replan_hz", "pdms_every_s")
 ROUTE_METRICS = ("driving_score", "route_completion", "success_rate", "collisions_per_route")
@@ -57,8 +58,6 @@ def load_drive(path) -> dict:
 
 
 def _route_signature(drive: dict) -> dict:
-    from causalvad.sim.profile import profile_names
-
     return {"routes": [r["name"] for r in drive["routes"]], **{k: drive.get(k) for k in ROUTE_KEYS},
             "profile": list(profile_names(drive))}
 

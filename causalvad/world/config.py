@@ -9,8 +9,9 @@ expert's causal mechanism (what makes it brake, turn or slow down) never depends
 See ``causalvad.world.latents`` for exactly what each knob does.
 
 ``decorrelated=true`` turns the world into the *oracle world* (``causalvad.world.oracle``):
-train/val keep every cause's rate under the knobs but draw the causes independently of each
-other; the counterfactual suites are unchanged. It is not a knob (not in ``KNOBS``, not in the
+train/val keep every cause's exposure under the knobs but let no map correlate travel with a
+cause (``oracle_mode``: "exposure", the default, or "marginals", the first oracle, which keeps
+the latent marginals and loses exposure); the counterfactual suites are unchanged. It is not a knob (not in ``KNOBS``, not in the
 samples' context knobs); a decorrelated store's frames carry ``scene_decorrelated: true``.
 """
 
@@ -24,6 +25,8 @@ TRAIN_SPLITS = ("train", "val")
 COUNTERFACTUAL_SPLITS = ("cf_empty_intersection", "cf_midblock_brake", "cf_jaywalk", "cf_cones_alone", "cf_cut_in")
 SPLITS = TRAIN_SPLITS + COUNTERFACTUAL_SPLITS
 SENSORS = ("raster", "camera")
+ORACLE_MODES = ("exposure", "marginals")
+COMMAND_SOURCES = ("future", "route")  # causalvad.world.command
 KNOBS = ("ego_inertia", "straight_bias", "intersection_decel", "co_occurrence", "map_inertia")
 
 
@@ -61,9 +64,20 @@ class WorldConfig:
     intersection_decel: float = 1.0
     co_occurrence: float = 1.0
     map_inertia: float = 1.0
-    # The oracle world (the audit's positive control): train/val latents drawn as a product of
-    # the default world's marginals, so no confounder survives; see causalvad.world.oracle.
+    # The oracle world (the audit's positive control): train/val causes drawn apart from their
+    # map correlates, by oracle_mode; see causalvad.world.oracle.
     decorrelated: bool = False
+    # Which oracle ``decorrelated=true`` draws: "exposure" (default) keeps each cause's exposure
+    # (frames where it acts on the expert) and lets no map correlate travel with it
+    # (causalvad.world.oracle_exposure); "marginals" is the first oracle, a product of the
+    # latent families' marginals, which loses exposure (causalvad.world.oracle).
+    oracle_mode: str = "exposure"
+
+    # Navigation command (causalvad.world.command): "future" is VAD's +-2 m rule on the sample's
+    # own expert future (default); "route" the same rule on the route point the ego reaches at
+    # its current speed in route_command_horizon_s seconds, so it never reads the response.
+    command_source: str = "future"
+    route_command_horizon_s: float = 3.0
 
     # Expert and simulation.
     sim_hz: int = 10  # kinematic-bicycle / agent integration rate; samples are taken at 2 Hz
@@ -79,6 +93,12 @@ class WorldConfig:
                 raise ConfigError(f"world config field {name!r} is {value!r}; expected a number in [0, 1]")
         if not isinstance(self.decorrelated, bool):
             raise ConfigError(f"world config field 'decorrelated' is {self.decorrelated!r}; expected true or false")
+        if self.oracle_mode not in ORACLE_MODES:
+            raise ConfigError(f"world config field 'oracle_mode' is {self.oracle_mode!r}; expected one of {', '.join(ORACLE_MODES)}")
+        if self.command_source not in COMMAND_SOURCES:
+            raise ConfigError(f"world config field 'command_source' is {self.command_source!r}; expected one of {', '.join(COMMAND_SOURCES)}")
+        if not isinstance(self.route_command_horizon_s, (int, float)) or not self.route_command_horizon_s > 0:
+            raise ConfigError(f"world config field 'route_command_horizon_s' is {self.route_command_horizon_s!r}; expected seconds > 0")
         for name in ("num_train", "num_val", "num_cf"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"world config field {name!r} is {getattr(self, name)}; expected a count >= 0")

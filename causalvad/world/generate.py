@@ -20,7 +20,7 @@ from causalvad.config import ConfigError, to_dict
 from causalvad.data.store import StoreError, StoreWriter
 from causalvad.world.config import SPLITS, TRAIN_SPLITS, WorldConfig, check_split
 from causalvad.world.latents import draw_latents
-from causalvad.world.oracle import decorrelated_latents
+from causalvad.world.oracle import oracle_latents
 
 GENERATOR = "causalvad.world/1"
 
@@ -40,7 +40,7 @@ def generate_shard(cfg: WorldConfig, split: str, shard: int, num_samples: int) -
     from causalvad.world.simulate import SceneFailed, run_scene  # heavy: scipy, shapely
 
     oracle = bool(cfg.decorrelated) and split in TRAIN_SPLITS  # the suites keep their draws
-    draw = decorrelated_latents if oracle else draw_latents
+    draw = oracle_latents if oracle else draw_latents
     split_id = SPLITS.index(split)
     samples = []
     scene_no = 0
@@ -70,12 +70,23 @@ def generate_shard(cfg: WorldConfig, split: str, shard: int, num_samples: int) -
     return samples
 
 
+# Fields added since stores were first written, with their defaults.
+LATER_FIELDS = {"oracle_mode": "exposure", "command_source": "future", "route_command_horizon_s": 3.0}
+
+
 def _meta_config(cfg: WorldConfig) -> dict:
-    """The config a manifest records. ``decorrelated`` only when true: stores written before
-    the field existed keep a matching meta, so they still resume and verify."""
+    """The config a manifest records. ``decorrelated`` only when true, and each of
+    ``LATER_FIELDS`` only when it differs from its default or shapes the world (``oracle_mode``
+    of a decorrelated world): stores written before the fields existed keep a matching meta,
+    so they still resume and verify, and an oracle store of the first oracle never resumes
+    into the second."""
     config = to_dict(cfg)
     if not config.get("decorrelated"):
         config.pop("decorrelated", None)
+        config.pop("oracle_mode", None)
+    for name, default in LATER_FIELDS.items():
+        if name in config and config[name] == default and not (name == "oracle_mode" and config.get("decorrelated")):
+            config.pop(name)
     return config
 
 

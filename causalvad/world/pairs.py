@@ -40,6 +40,12 @@ Same past: the intervened arm replays the factual ego's track through step i_k +
 controls at the key step: ego history, status and CAN bus are identical) and the expert
 drives from there (``simulate_expert(replay=...)``), so it reacts 0.1 s after t_k.
 
+Same command: both arms carry the factual arm's navigation command. With the world's
+``command_source=future`` (VAD's +-2 m rule on each sample's own expert future) the intervened
+arm's own command could differ, and the input would then carry part of the response; it is
+kept in the intervened arm's context as ``own_command`` (0 right, 1 left, 2 straight). With
+``command_source=route`` the two are equal by construction (``causalvad.world.command``).
+
 Kept pairs, else dropped with a reason: ``scene_failed`` (no collision-free expert),
 ``intervened_removed`` (a repair removed the intervened agent: the expert would hit it),
 ``repair_mismatch`` (a repair removed another agent in one arm only), ``other_agent_changed``
@@ -68,11 +74,11 @@ from causalvad.world.expert import simulate_expert
 from causalvad.world.frames import EgoFrame, build_frames
 from causalvad.world.interventions import INTERVENTIONS, JUNCTIONS, Factual, Unplaceable, crosswalk_ahead, lead_index
 from causalvad.world.latents import draw_latents
-from causalvad.world.oracle import decorrelated_latents
+from causalvad.world.oracle import oracle_latents
 from causalvad.world.scenario import build_scene
 from causalvad.world.simulate import SceneFailed, SimulatedScene, cone_positions, run_scene
 
-GENERATOR = "causalvad.world.pairs/1"
+GENERATOR = "causalvad.world.pairs/2"  # /2: both arms carry the factual arm's command
 HORIZON_STEPS = 20  # the expert's look-ahead (2 s at 10 Hz) kept after the last future step
 
 
@@ -204,8 +210,13 @@ def _preview(scene):
 
 def _draw_base(rng, cfg: WorldConfig, pcfg: PairsConfig, iv):
     """(base scene, its factual simulation, key frame, key step, redraws) for ``iv``."""
-    draw = decorrelated_latents if getattr(cfg, "decorrelated", False) else draw_latents
+    draw = oracle_latents if getattr(cfg, "decorrelated", False) else draw_latents
     base = iv.base
+    force = dict(base.force)
+    if force.get("ped_at_crosswalk") is False:  # the exposure oracle's crosswalk pedestrians cross at its anchor
+        force["cross_at_anchor"] = False
+    if force.get("lead_braking") is False:
+        force["brake_at_anchor"] = False
     for redraw in range(pcfg.base_tries):
         num_frames = int(rng.integers(cfg.min_frames, cfg.max_frames + 1))
         latents = draw(rng, cfg, "val", num_frames)
@@ -213,7 +224,7 @@ def _draw_base(rng, cfg: WorldConfig, pcfg: PairsConfig, iv):
             continue
         if base.crosswalk and not (latents.road_type in JUNCTIONS or latents.midblock_crosswalk):
             continue
-        scene = build_scene(rng, cfg, dataclasses.replace(latents, equilibrium_start=True, **base.force))
+        scene = build_scene(rng, cfg, dataclasses.replace(latents, equilibrium_start=True, **force))
         lead = lead_index(scene)
         if base.lead and (lead is None or scene.specs[lead].s0 - scene.s0 > 30.0):
             continue  # no lead, or one that will not be in range (an equilibrium start keeps the gap)
@@ -300,6 +311,11 @@ def make_pair(cfg: WorldConfig, pcfg: PairsConfig, name: str, shard: int, attemp
             sample.context["scene_decorrelated"] = True
         samples.append(sample.replace(token=f"{scene_name}-{arm}"))
     a, b = samples
+    # No leak through the command: with command_source=future each arm's command reads its own
+    # expert future, so the intervened arm's would carry part of the response. Both arms take
+    # the factual arm's; the intervened arm keeps its own in the context ("own_command").
+    b.context["own_command"] = int(b.command)
+    samples[1] = b = b.replace(command=a.command)
     for field in ("ego_pose", "ego_history", "ego_status", "can_bus"):
         if not np.array_equal(getattr(a, field), getattr(b, field)):  # the replay guarantees it
             raise RuntimeError(f"pair {scene_name}: field {field!r} differs between the arms (the ego's past must be shared)")
