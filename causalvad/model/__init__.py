@@ -10,7 +10,7 @@ Imports: data/ and the base floor. ``model.config`` loads no torch; the names ab
 modules that define them on first use, so reading a config (the CLI's presets) stays light.
 """
 
-import importlib
+from causalvad.lazy import lazy_exports
 
 _EXPORTS = {
     "VAD": "causalvad.model.vad", "VADOutputs": "causalvad.model.vad", "count_parameters": "causalvad.model.vad",
@@ -20,8 +20,4 @@ _EXPORTS = {
 
 __all__ = list(_EXPORTS)
 
-
-def __getattr__(name):
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(_EXPORTS[name]), name)
-    raise AttributeError(f"module 'causalvad.model' has no attribute {name!r}")
+__getattr__ = lazy_exports(__name__, _EXPORTS)

@@ -377,19 +377,13 @@ def constraint_inputs(outputs, cfg: LossConfig) -> dict[str, torch.Tensor]:
             "agent_traj": centre[:, :, None, :] + rel, "vehicle": vehicle}
 
 
-def vad_loss(outputs, targets: Targets, cfg: LossConfig) -> dict[str, torch.Tensor]:
-    """Every weighted term by name, plus "total" (a scalar)."""
-    dev = outputs.det_logits.device
+def planning_terms(outputs, targets: Targets, cfg: LossConfig) -> dict[str, torch.Tensor]:
+    """VAD's planning terms, weighted: imitation (L1 on the commanded head, or every head) and
+    the ego-boundary, ego-agent collision and lane-direction constraints, in that order. Shared by
+    every planner whose outputs carry ``plan`` (B, 6, 2), ``plan_all``, ``command`` and the
+    constraint inputs."""
+    dev = outputs.plan.device
     terms = {}
-    cls, box, _, last_matches = detection_loss(outputs.det_logits, outputs.det_boxes, targets, cfg)
-    terms["det_cls"], terms["det_box"] = cfg.det_cls * cls, cfg.det_box * box
-    gt = batched_map_targets(targets, cfg.map_polygon_both_directions)
-    cls, pts, dirn = map_loss(outputs.map_logits, outputs.map_points, gt, cfg)
-    terms["map_cls"], terms["map_pts"], terms["map_dir"] = cfg.map_cls * cls, cfg.map_pts * pts, cfg.map_dir * dirn
-    reg, mcls = motion_loss(outputs.motion_trajs_rel, outputs.motion_scores, last_matches, targets, cfg)
-    terms["motion_reg"] = cfg.motion_reg * reg
-    terms["motion_cls"] = cfg.motion_cls * mcls
-
     mask = targets.ego_future_mask.to(dev)
     plan = outputs.plan
     if cfg.plan_l1_norm == "all_heads":
@@ -401,5 +395,20 @@ def vad_loss(outputs, targets: Targets, cfg: LossConfig) -> dict[str, torch.Tens
     terms["plan_boundary"] = cfg.plan_boundary * ego_boundary_loss(plan, c["map_m"], c["map_prob"][..., BOUNDARY], mask, cfg.constraint_score_threshold, cfg.boundary_margin_m, cfg.boundary_crossing_rule)
     terms["plan_collision"] = cfg.plan_collision * ego_agent_collision_loss(plan, c["agent_traj"], c["vehicle"], mask, cfg.collision_radius_m, cfg.collision_x_m, cfg.collision_y_m)
     terms["plan_lane_dir"] = cfg.plan_lane_dir * ego_lane_direction_loss(plan, c["map_m"], c["map_prob"][..., DIVIDER], mask, cfg.constraint_score_threshold, cfg.lane_radius_m)
+    return terms
+
+
+def vad_loss(outputs, targets: Targets, cfg: LossConfig) -> dict[str, torch.Tensor]:
+    """Every weighted term by name, plus "total" (a scalar)."""
+    terms = {}
+    cls, box, _, last_matches = detection_loss(outputs.det_logits, outputs.det_boxes, targets, cfg)
+    terms["det_cls"], terms["det_box"] = cfg.det_cls * cls, cfg.det_box * box
+    gt = batched_map_targets(targets, cfg.map_polygon_both_directions)
+    cls, pts, dirn = map_loss(outputs.map_logits, outputs.map_points, gt, cfg)
+    terms["map_cls"], terms["map_pts"], terms["map_dir"] = cfg.map_cls * cls, cfg.map_pts * pts, cfg.map_dir * dirn
+    reg, mcls = motion_loss(outputs.motion_trajs_rel, outputs.motion_scores, last_matches, targets, cfg)
+    terms["motion_reg"] = cfg.motion_reg * reg
+    terms["motion_cls"] = cfg.motion_cls * mcls
+    terms.update(planning_terms(outputs, targets, cfg))
     terms["total"] = sum(terms.values())
     return terms

@@ -18,18 +18,7 @@ import torch
 
 from causalvad.data.batch import Targets
 from causalvad.model.config import LossConfig
-from causalvad.model.losses import (
-    BOUNDARY,
-    DIVIDER,
-    Matched,
-    constraint_inputs,
-    ego_agent_collision_loss,
-    ego_boundary_loss,
-    ego_lane_direction_loss,
-    motion_loss,
-    planning_imitation,
-    planning_imitation_all_heads,
-)
+from causalvad.model.losses import Matched, motion_loss, planning_terms
 
 
 def slot_matches(agent_rows: torch.Tensor) -> Matched:
@@ -40,20 +29,9 @@ def slot_matches(agent_rows: torch.Tensor) -> Matched:
 
 def privileged_loss(outputs, targets: Targets, cfg: LossConfig) -> dict[str, torch.Tensor]:
     """Every weighted term by name, plus "total" (a scalar)."""
-    dev = outputs.plan.device
     terms = {}
     reg, mcls = motion_loss(outputs.motion_trajs_rel, outputs.motion_scores, slot_matches(outputs.agent_rows), targets, cfg)
     terms["motion_reg"], terms["motion_cls"] = cfg.motion_reg * reg, cfg.motion_cls * mcls
-    mask = targets.ego_future_mask.to(dev)
-    plan = outputs.plan
-    if cfg.plan_l1_norm == "all_heads":
-        imitation = planning_imitation_all_heads(outputs.plan_all, targets.ego_future, mask, outputs.command, cfg.trajectory_target)
-    else:
-        imitation = planning_imitation(plan, targets.ego_future, mask, cfg.trajectory_target)
-    terms["plan_imitation"] = cfg.plan_imitation * imitation
-    c = constraint_inputs(outputs, cfg)
-    terms["plan_boundary"] = cfg.plan_boundary * ego_boundary_loss(plan, c["map_m"], c["map_prob"][..., BOUNDARY], mask, cfg.constraint_score_threshold, cfg.boundary_margin_m, cfg.boundary_crossing_rule)
-    terms["plan_collision"] = cfg.plan_collision * ego_agent_collision_loss(plan, c["agent_traj"], c["vehicle"], mask, cfg.collision_radius_m, cfg.collision_x_m, cfg.collision_y_m)
-    terms["plan_lane_dir"] = cfg.plan_lane_dir * ego_lane_direction_loss(plan, c["map_m"], c["map_prob"][..., DIVIDER], mask, cfg.constraint_score_threshold, cfg.lane_radius_m)
+    terms.update(planning_terms(outputs, targets, cfg))
     terms["total"] = sum(terms.values())
     return terms

@@ -8,7 +8,7 @@ Imports: model/ and the base floor. ``scis.config`` loads no torch; the names be
 the modules that define them on first use, so reading a config stays light.
 """
 
-import importlib
+from causalvad.lazy import lazy_exports
 
 _EXPORTS = {
     "attach_scis": "causalvad.scis.attach", "build_dictionary": "causalvad.scis.build",
@@ -20,8 +20,4 @@ _EXPORTS = {
 
 __all__ = list(_EXPORTS)
 
-
-def __getattr__(name):
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(_EXPORTS[name]), name)
-    raise AttributeError(f"module 'causalvad.scis' has no attribute {name!r}")
+__getattr__ = lazy_exports(__name__, _EXPORTS)
