@@ -63,8 +63,8 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap, the scene derangement and the ego-mlp baseline")
     p.add_argument("--decel-threshold", type=float, default=1.0, help="m/s: speed drop that counts as braking (the world's)")
     p.add_argument("--accel-eps", type=float, default=0.5, help="m/s^2: smaller accelerations do not count for key frames")
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--device", default="cpu", help="cpu (default) or cuda")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
 
     p = add_command(sub, "agent-use", _cmd_agent_use, torch=True, help="does the planner attend to (and use) the true agents? attention share and removal",
                        description=AGENT_USE_DESCRIPTION)
@@ -80,8 +80,8 @@ def register(sub) -> None:
     p.add_argument("--max-dist", type=float, default=2.0, help="m: centre distance within which a prediction matches a GT agent")
     p.add_argument("--out", default=None, help="JSON file for the summaries")
     p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap")
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--device", default="cpu", help="cpu (default) or cuda")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
 
     p = add_command(sub, "audit-compare", _cmd_compare, help="compare planners' audits across seeds: intervals of the difference, testbed check, verdicts",
                        description=COMPARE_DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -58,7 +58,7 @@ def register(sub) -> None:
     p.add_argument("--pdms-profile", default="navsim-v1", choices=("navsim-v1", "navsim-v1-box", "legacy"),
                    help="PDMS inputs (navsim-v1-box: NAVSIM's 5.18 x 2.30 m ego box); recorded in DRIVE.json")
     p.add_argument("--out", required=True, help="DRIVE.json")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
 
     p = add_command(sub, "drive-compare", _cmd_drive_compare, help="compare planners' closed-loop runs on the same routes: intervals of the difference",
                        description=compare.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)

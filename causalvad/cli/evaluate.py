@@ -23,12 +23,12 @@ def register(sub) -> None:
     p = add_command(sub, "predict", _cmd_predict, torch=True,
                     help="run a trained planner over a split and write its predictions (.npz)")
     p.add_argument("--checkpoint", required=True, help="run folder (its final last.pt) or a .pt file (e.g. RUN/selected.pt)")
-    p.add_argument("--data", required=True)
-    p.add_argument("--split", default="val")
+    p.add_argument("--data", required=True, help="store folder")
+    p.add_argument("--split", default="val", help="split to predict (default val)")
     p.add_argument("--out", required=True, help="predictions .npz (arrays documented in the README)")
-    p.add_argument("--batch-size", type=int, default=8)
+    p.add_argument("--batch-size", type=int, default=8, help="samples per forward")
     p.add_argument("--limit", type=int, default=0, help="first N samples only (0 = all)")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
 
     p = add_command(
         sub, "evaluate", _cmd_evaluate, torch=True, help="score a planner on a split: planning L2 / collision, perception, motion",
@@ -59,7 +59,7 @@ def register(sub) -> None:
                         "METRICS.json then records the coverage")
     p.add_argument("--seed", type=int, default=0, help="seed of the context noise and of the ego-mlp baseline")
     p.add_argument("--out", default=None, help="METRICS.json (default: print only)")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def _cmd_fit_ego_mlp(args) -> int:

@@ -13,15 +13,15 @@ from causalvad.data.nuscenes_export import export_nuscenes
 def register(sub) -> None:
     p = add_command(sub, "export-nuscenes", _cmd_export_nuscenes,
                     help="write a store split as a nuScenes dataset the official devkit opens")
-    p.add_argument("--data", required=True)
-    p.add_argument("--split", default="val")
+    p.add_argument("--data", required=True, help="store folder")
+    p.add_argument("--split", default="val", help="split to export (default val)")
     p.add_argument("--out", required=True, help="nuScenes dataroot to write")
-    p.add_argument("--version", default="v1.0-mini")
+    p.add_argument("--version", default="v1.0-mini", help="nuScenes version name of the written tables (default v1.0-mini)")
 
     p = add_command(sub, "convert-nuscenes", _cmd_convert_nuscenes,
                     help="build a store from a nuScenes dataroot with the nuscenes-devkit")
-    p.add_argument("--dataroot", required=True)
-    p.add_argument("--version", default="v1.0-trainval")
+    p.add_argument("--dataroot", required=True, help="nuScenes dataroot (the folder holding the version's tables)")
+    p.add_argument("--version", default="v1.0-trainval", help="nuScenes version (default v1.0-trainval)")
     p.add_argument("--out", required=True, help="store folder to write")
     p.add_argument("--split", default="train", help="train | val | mini_train | mini_val (an export of the world: export)")
     p.add_argument("--images", choices=("lazy", "copy"), default="lazy",

@@ -12,7 +12,7 @@ def register(sub) -> None:
                     "train CausalVAD from scratch, evaluate both and the baselines, and write DIR/report.md, "
                     "DIR/tables.json and DIR/figures/. Resumes: a finished stage is not redone.",
     )
-    p.add_argument("--preset", choices=("smoke", "nano"), default="nano")
+    p.add_argument("--preset", choices=("smoke", "nano"), default="nano", help="smoke: minutes, numbers mean nothing; nano: the embedded default (about an hour on 2 cores)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--seeds", type=int, default=1, help="train N seeds of each model and report mean +- std")
     p.add_argument("--full", action="store_true", help="also the ablations (PDM/IDM, dictionary sizes, clustering algorithms, which queries the dictionary clusters), "
@@ -25,7 +25,7 @@ def register(sub) -> None:
                         "--threads split between them; then CausalVAD trains beside the scoring of every other planner "
                         "(default: --threads, so one thread each on a 2-core machine, where two 1-thread trainings make "
                         "1.1-1.3x the samples/s of one 2-thread training); 1: one thing at a time")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("overrides", nargs="*", help="run config overrides applied to every model, e.g. train.epochs=2")
 
 

@@ -21,7 +21,7 @@ def register(sub) -> None:
     p.add_argument("--data", required=True, help="store folder with train (and val) splits")
     p.add_argument("--out", required=True, help="run folder")
     p.add_argument("--preset", default=None, help=f"{presets} (model size and schedule; default nano)")
-    p.add_argument("--epochs", type=int, default=None)
+    p.add_argument("--epochs", type=int, default=None, help="epochs over the train split (default: the preset's)")
     p.add_argument("--max-steps", type=int, default=None, help="stop after N optimiser steps (overrides --epochs)")
     p.add_argument("--resume", action="store_true",
                    help="continue RUN from its last.pt: alone, with its saved config.yaml; with options, they must match it "
@@ -34,22 +34,22 @@ def register(sub) -> None:
     p = add_command(sub, "build-dictionary", _cmd_build_dictionary, torch=True,
                     help="stage 1: cluster a trained baseline's queries into the confounder dictionary")
     p.add_argument("--checkpoint", required=True, help="the trained baseline (run folder or .pt)")
-    p.add_argument("--data", required=True)
+    p.add_argument("--data", required=True, help="store folder (one forward pass over its train split)")
     p.add_argument("--out", required=True, help="dictionary file (.safetensors)")
     p.add_argument("--k", default=None, help="k_o,k_m,k_a (default 10,3,6)")
-    p.add_argument("--algorithm", choices=("kmeans++", "kmeans", "kmedoids"), default=None)
-    p.add_argument("--seed", type=int, default=None)
-    p.add_argument("--batch-size", type=int, default=8)
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--algorithm", choices=("kmeans++", "kmeans", "kmedoids"), default=None, help="clustering (default kmeans++, the paper's)")
+    p.add_argument("--seed", type=int, default=None, help="clustering seed (default: scis.seed)")
+    p.add_argument("--batch-size", type=int, default=8, help="samples per forward")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("overrides", nargs="*", help="scis.* overrides, e.g. scis.collect=confident")
 
     p = add_command(sub, "profile", _cmd_profile, torch=True,
                     help="parameters by stage and forward latency, VAD beside CausalVAD")
     p.add_argument("--preset", default="nano", help=f"{presets} (default nano)")
-    p.add_argument("--repeats", type=int, default=10)
+    p.add_argument("--repeats", type=int, default=10, help="timed forwards per model")
     p.add_argument("--device", default="cpu", help="cpu (default) or cuda")
     p.add_argument("--amp", choices=("none", "bf16"), default="none", help="none: fp32 (default); bf16: bfloat16 autocast")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     p.add_argument("overrides", nargs="*", help=OVERRIDES_HELP)
 
 

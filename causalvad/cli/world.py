@@ -35,8 +35,8 @@ def register(sub) -> None:
 
     p = add_command(sub, "show", _cmd_show, help="plot one sample: BEV (map, boxes, futures, ego plan) beside its cameras")
     p.add_argument("data", help="store folder")
-    p.add_argument("--split", default="val")
-    p.add_argument("--index", type=int, default=0)
+    p.add_argument("--split", default="val", help="split to read (default val)")
+    p.add_argument("--index", type=int, default=0, help="sample index in the split (negative counts from the end)")
     p.add_argument("--out", required=True, help="PNG file")
 
     p = add_command(

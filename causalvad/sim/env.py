@@ -1,8 +1,12 @@
 """``DrivingEnv``: a gymnasium environment over the Causal Driving World.
 
-    env = DrivingEnv(world_cfg, split="val")
+    env = DrivingEnv(world_cfg, split="val")                  # a WorldConfig, or a world preset name
+    env = gymnasium.make("causalvad.sim.env:causalvad/DrivingWorld-v0", world="nano", split="val")   # the same, registered
     obs, info = env.reset(seed=0, options={"route": 3})       # route 3 of the split
     obs, reward, terminated, truncated, info = env.step(plan)  # plan (6,2) ego frame, m
+
+Importing this module registers ``causalvad/DrivingWorld-v0`` with gymnasium (``ENV_ID``); the
+``module:id`` form above imports it for you. Its default world is the nano preset.
 
 Each episode is one route (``sim.routes``: a scene drawn from the split's SCM, the expert's log
 as its first 2 s and as its goal). An action is the planner's 6-step plan (positions at 0.5 ...
@@ -44,20 +48,22 @@ from causalvad.sim.profile import driving_rules
 from causalvad.sim.reactive import ReactiveAgents
 from causalvad.sim.roadmap import RoadGeometry
 from causalvad.sim.routes import Route, draw_route
-from causalvad.world.config import WorldConfig, check_split
+from causalvad.world.config import WorldConfig, check_split, world_preset
 from causalvad.world.expert import EgoTrack
 
 PLAN_LIMIT = 100.0  # m: a 3 s plan at 33 m/s
 OBS_LIMIT = 1e6  # finite bounds of the float arrays (global metres, m/s, raster units all lie far inside)
 ROUTE_POOL = 1_000_000  # route indices a seeded reset draws from
+ENV_ID = "causalvad/DrivingWorld-v0"
 
 
 class DrivingEnv(gym.Env):
     metadata = {"render_modes": []}
 
-    def __init__(self, world: WorldConfig, split: str = "val", reactive: bool = False, replan_hz: float = 2.0,
+    def __init__(self, world: WorldConfig | str = "nano", split: str = "val", reactive: bool = False, replan_hz: float = 2.0,
                  duration_s=None, rules=None):
         super().__init__()
+        world = world_preset(world) if isinstance(world, str) else world
         world.validate()
         self.world = world
         self.split = check_split(split)
@@ -184,3 +190,7 @@ class DrivingEnv(gym.Env):
         return {"token": sample.token, "time_s": float(self.step_index * self.dt), "step": int(self.step_index),
                 "route": self.route.name, "route_completion": self.monitor.route_completion, "infractions": new,
                 "end": self.end, "speed": float(self.state.speed)}
+
+
+if ENV_ID not in gym.registry:
+    gym.register(id=ENV_ID, entry_point=DrivingEnv)

@@ -93,3 +93,10 @@ def test_fitting_the_ego_mlp_is_a_step_of_its_own(store_dir, capsys):
     before = path.read_bytes()
     assert main(["evaluate", "--data", str(store_dir), "--split", "val", "--checkpoint", "ego-mlp", "--seed", "1", "--quiet"]) == 0
     assert path.read_bytes() == before and "L2 (m)" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_every_option_of_every_command_has_help(command):
+    parser = build_parser()._subparsers._group_actions[0].choices[command]
+    silent = [a.option_strings or [a.dest] for a in parser._actions if not a.help]
+    assert silent == []

@@ -19,6 +19,21 @@ def drives(raster_world):
     return {p: run_drive(raster_world, "val", p, routes=ROUTES, pdms_every_s=2.0) for p in ("expert", "constant-velocity", "always-brake")}
 
 
+def test_the_env_is_registered_with_gymnasium(raster_world):
+    """gymnasium.make builds the env by its id (the module:id form imports causalvad.sim.env), and
+    a few planned steps run through the wrappers make adds."""
+    import gymnasium
+
+    env = gymnasium.make("causalvad.sim.env:causalvad/DrivingWorld-v0", world=raster_world, split="val", duration_s=20.0)
+    obs, _ = env.reset(seed=1)
+    assert env.observation_space.contains(obs)
+    for _ in range(3):
+        obs, reward, terminated, truncated, info = env.step(np.zeros((6, 2), dtype=np.float32))
+        assert env.observation_space.contains(obs) and np.isfinite(reward) and reward >= 0.0  # on-road progress, m
+    assert env.unwrapped.world is raster_world
+    assert gymnasium.make("causalvad/DrivingWorld-v0", world="smoke").unwrapped.world == world_preset("smoke")
+
+
 def test_check_env(raster_world):
     from gymnasium.utils.env_checker import check_env
 
