@@ -79,8 +79,9 @@ def test_a_bad_value_is_an_error_naming_threads(value, capsys):
         threads.apply_threads(0)
 
 
-# The commands that run torch work, as the house has always had them (the registry declares them now).
-TORCH_COMMANDS = ("train", "predict", "build-dictionary", "profile", "evaluate", "reproduce", "audit", "agent-use", "drive")
+# The commands that run torch work (each registers itself with torch=True; this list is the check).
+TORCH_COMMANDS = ("train", "predict", "build-dictionary", "profile", "fit-ego-mlp", "evaluate", "reproduce", "audit", "agent-use",
+                  "drive")
 
 
 def test_torch_commands_take_threads_and_others_do_not(capsys):
