@@ -33,6 +33,7 @@ from causalvad.audit.estimands import metric_data, metric_ids
 from causalvad.audit.events import EventConfig, event_arrays
 from causalvad.audit.responses import MIN_EXPERT_RESPONSE_M, pair_arrays, response_ratio
 from causalvad.data.store import frame_count, list_splits, open_store
+from causalvad.engine.pair_mix import check_pairs_apart
 from causalvad.eval.bootstrap import DEFAULT_CONFIDENCE, DEFAULT_REPLICATES, interval
 from causalvad.eval.grouping import group_indices
 from causalvad.hashing import sha256_of_file
@@ -232,6 +233,9 @@ def run_audit(checkpoint: str, data_dir, pairs_dir=None, splits=None, by=(), lim
     if pairs_dir is not None and not Path(pairs_dir).is_dir():
         raise FileNotFoundError(f"--pairs {pairs_dir}: no such folder; expected the output of `causalvad interventions`")
     planner = load_planner(checkpoint, data_dir, device=device, seed=cfg.seed)
+    if pairs_dir is not None and planner.record.get("train_pairs"):
+        # an interventional control is never scored on pairs that share its training pairs' seed or scenes
+        check_pairs_apart(planner.record["train_pairs"]["pairs_dir"], pairs_dir)
     arrays, notes = collect_arrays(planner, data_dir, pairs_dir, splits, by, limit, cfg, progress)
     summary = {"format": FORMAT, "planner": {"spec": str(checkpoint), "kind": planner.kind, **planner.record},
                "data": str(data_dir), "pairs_dir": None if pairs_dir is None else str(pairs_dir), "limit": limit,

@@ -86,4 +86,6 @@ def load_planner(spec: str, data_dir, device: str = "cpu", seed: int = 0) -> Pla
     record = {"checkpoint_file": str(path), "sha256": sha256_of_file(path), "step": int(state["step"]),
               "epoch": int(state["epoch"]), "checkpoint_chosen": describe_checkpoint(state)["chosen"],
               "scis": cfg.scis.mode, "preset": cfg.preset}
+    if state.get("pairs"):  # the interventional control: the pairs it trained on (engine/pair_mix.py)
+        record["train_pairs"] = state["pairs"]
     return Planner(spec, "model", Path(data_dir), model=model, record=record)

@@ -177,3 +177,14 @@ def test_pairs_from_another_world_than_the_train_world_are_refused(tmp_path):
         else:
             with pytest.raises(ConfigError, match="was drawn from another world than"):
                 mix_pairs(base, list(range(16)), _cfg(4, pairs).train, tmp_path / "world")
+
+
+def test_the_audit_refuses_an_interventional_control_on_its_own_training_pairs(world, train_pairs, tmp_path):
+    """A run trained with train.pairs records them in its checkpoint; auditing it on pairs that share
+    their seed or scenes (here: the same folder) is refused before anything is scored."""
+    from causalvad.audit.run import run_audit
+
+    train(_cfg(2, train_pairs), world, tmp_path / "mixed", progress=False)
+    with pytest.raises(PairsOverlapError, match="are the same folder"):
+        run_audit(str(tmp_path / "mixed"), world, pairs_dir=train_pairs, splits=["val"], progress=False)
+    assert not (tmp_path / "audit.json").exists()
