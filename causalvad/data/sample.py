@@ -32,7 +32,8 @@ class DrivingSample:
         start), [3:7] ego->global rotation quaternion (w, x, y, z), [7:10] acceleration
         (m/s^2), [10:13] rotation rate (rad/s), [13:16] velocity (m/s), [16] yaw (rad, in
         [0, 2pi)), [17] yaw change since the previous key frame (degrees; 0 at a scene start).
-      command (int): 0 right, 1 left, 2 straight (VAD's +-2 m rule on ego_future).
+      command (int): 0 right, 1 left, 2 straight (VAD's +-2 m rule on ego_future by default; the world's
+      command_source=route applies it to the route ahead instead, and a pair's arms share the factual one).
     Objects (N boxes)
       boxes (N,7): x, y, z, w, l, h, yaw; l along the heading, w across it; metres, radians.
       velocities (N,2): vx, vy (m/s, ego frame). labels (N,) int64, 10-class order.

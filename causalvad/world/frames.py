@@ -182,10 +182,12 @@ def build_frames(sim: SimulatedScene, cfg: WorldConfig, split: str, scene_index:
             velocities = fr.vectors(vel_global)
             agent_future = fr.points(tracks.xy[idx][:, fut_idx])
             agent_future_yaw = fr.angles(tracks.yaw[idx][:, fut_idx])
+            agent_history = fr.points(tracks.xy[idx][:, hist_idx])  # (N,4,2) at t = -2.0 ... -0.5 s
         else:
             velocities = np.zeros((0, 2))
             agent_future = np.zeros((0, FUTURE_STEPS, 2))
             agent_future_yaw = np.zeros((0, FUTURE_STEPS))
+            agent_history = np.zeros((0, HISTORY_STEPS, 2))
         labels = labels_all[idx].astype(np.int64)
         map_polylines, map_labels, pieces = clip_map(sim, fr)
 
@@ -230,7 +232,7 @@ def build_frames(sim: SimulatedScene, cfg: WorldConfig, split: str, scene_index:
             command=frame_command(cfg.command_source, ego_future, scene.route, ego.xy[i], ego.yaw[i], v, cfg.route_command_horizon_s),
             boxes=boxes, velocities=velocities, labels=labels,
             agent_future=agent_future, agent_future_yaw=agent_future_yaw,
-            agent_future_mask=np.ones((len(idx), FUTURE_STEPS), dtype=bool),
+            agent_future_mask=np.ones((len(idx), FUTURE_STEPS), dtype=bool), agent_history=agent_history,
             map_polylines=map_polylines, map_labels=map_labels, context=ctx,
         )
         rng = frame_rngs[k]

@@ -317,3 +317,20 @@ def test_the_agent_cause_share_of_braking_by_hand():
     data = {"context": flags, "command": np.full(4, 2), "scene": ["a"] * 4, "labels": np.zeros(0, np.int64),
             "ego_status": np.zeros((4, 5)), "ego_future": np.zeros((4, 6, 2))}
     assert split_stats(data)["p_agent_cause_given_decel"] == pytest.approx(2 / 3)
+
+
+def test_world_samples_carry_each_agents_past():
+    """agent_history (N,4,2): each box's positions at -2.0 ... -0.5 s in the key frame's ego frame;
+    the last of them lies about one half-second step behind the box along its velocity."""
+    from causalvad.world.config import world_preset
+    from causalvad.world.generate import generate_shard
+
+    samples = generate_shard(world_preset("smoke"), "val", 0, 4)
+    checked = 0
+    for s in samples:
+        assert s.agent_history is not None and s.agent_history.shape == (len(s.boxes), 4, 2)
+        for j in range(len(s.boxes)):
+            expected = s.boxes[j, :2] - 0.5 * s.velocities[j]
+            assert np.linalg.norm(s.agent_history[j, -1] - expected) < 0.5, (s.token, j)
+            checked += 1
+    assert checked > 0
