@@ -24,7 +24,7 @@ def register(sub) -> None:
     p.add_argument("--preset", default="nano", help="world size: smoke (seconds, for tests), nano (the embedded default), full")
     p.add_argument("--splits", nargs="+", default=None, help="splits to generate (default: all: train, val and the counterfactual suites)")
     p.add_argument("--seed", type=int, default=None, help="world seed (default: the preset's)")
-    p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    p.add_argument("--workers", type=int, default=None, help="processes (default: OMP_NUM_THREADS when set, else the cores this process may use)")
     p.add_argument("overrides", nargs="*", help="world knobs as key=value, e.g. ego_inertia=0.5 straight_bias=0")
 
     p = add_command(sub, "world-stats", _cmd_world_stats, help="print the confounding statistics of each split of a store")
@@ -54,7 +54,7 @@ def register(sub) -> None:
     p.add_argument("--pairs", type=int, default=None, metavar="N", help="pairs kept per intervention (default: the preset's: smoke 4, nano 200)")
     p.add_argument("--preset", choices=("smoke", "nano"), default="nano", help="smoke: 4 pairs each (tests); nano: 200 each (default)")
     p.add_argument("--interventions", default=None, metavar="NAMES", help="only these, comma-separated, e.g. jaywalker,weather (default: all)")
-    p.add_argument("--workers", type=int, default=None, help="processes (default: 2, or 1 on a single core)")
+    p.add_argument("--workers", type=int, default=None, help="processes (default: OMP_NUM_THREADS when set, else the cores this process may use)")
     p.add_argument("--seed", type=int, default=None, help="seed of the pairs' streams (default 0); the world's seed is mixed in")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("overrides", nargs="*", help="interventions config as key=value, e.g. onset_lead_s=0.5 response_floor=1.0 "

@@ -18,6 +18,7 @@ from tqdm import tqdm
 
 from causalvad.config import ConfigError, to_dict
 from causalvad.data.store import StoreError, StoreWriter
+from causalvad.threads import default_threads
 from causalvad.world.config import SPLITS, TRAIN_SPLITS, WorldConfig, check_split
 from causalvad.world.latents import draw_latents
 from causalvad.world.oracle import oracle_latents
@@ -131,7 +132,7 @@ def generate_world(out_dir, cfg: WorldConfig, splits: list[str] | None = None, p
         writers[split] = StoreWriter(out, split, meta, num_shards=len(counts))
         jobs += [(cfg, split, i, n) for i, n in enumerate(counts) if not writers[split].has_shard(i)]
     total = sum(n for *_, n in jobs)
-    workers = workers or min(2, os.cpu_count() or 1)
+    workers = workers or default_threads()  # OMP_NUM_THREADS when set, else the cores this process may use
     bar = None
     if progress:
         bar = tqdm(total=total, unit="sample", desc="generate world")

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -35,6 +34,7 @@ from tqdm import tqdm
 from causalvad.atomic import atomic_write_text
 from causalvad.config import ConfigError, from_dict, to_dict
 from causalvad.data.store import StoreError, StoreWriter, list_splits, open_store
+from causalvad.threads import default_threads
 from causalvad.world.config import WorldConfig
 from causalvad.world.interventions import INTERVENTIONS
 from causalvad.world.pairs import GENERATOR, PairsConfig, check_interventions, generate_shard
@@ -106,7 +106,7 @@ def generate_pairs(data, out, pcfg: PairsConfig, interventions=None, workers: in
                 "world_config": to_dict(cfg), "config": to_dict(pcfg)}
         writers[name] = StoreWriter(out, name, meta, num_shards=len(counts))
         jobs += [(cfg, pcfg, name, i, n) for i, n in enumerate(counts) if not _shard_done(writers[name], i)]
-    workers = workers or min(2, os.cpu_count() or 1)
+    workers = workers or default_threads()  # OMP_NUM_THREADS when set, else the cores this process may use
     bar = None
     if progress:
         bar = tqdm(total=sum(job[-1] for job in jobs), unit="pair", desc="interventions")

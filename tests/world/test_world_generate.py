@@ -1,5 +1,6 @@
 """Generating the world into a store: contract, determinism, resume, scenes, bad input, plot."""
 
+import dataclasses
 import json
 import os
 from pathlib import Path
@@ -334,3 +335,15 @@ def test_world_samples_carry_each_agents_past():
             assert np.linalg.norm(s.agent_history[j, -1] - expected) < 0.5, (s.token, j)
             checked += 1
     assert checked > 0
+
+
+def test_generate_takes_its_processes_from_omp_num_threads(tmp_path, monkeypatch):
+    """With OMP_NUM_THREADS=1 (how several jobs share a machine) generation opens no process pool."""
+    from causalvad.world import generate as gen
+    from causalvad.world.config import world_preset
+
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    monkeypatch.setattr(gen.mp, "get_context", lambda *a: pytest.fail("opened a process pool with OMP_NUM_THREADS=1"))
+    cfg = dataclasses.replace(world_preset("smoke"), num_train=2, num_val=2, samples_per_shard=1, sensors=("raster",))
+    counts = gen.generate_world(tmp_path / "w", cfg, splits=["train", "val"], progress=False)
+    assert counts == {"train": 2, "val": 2}
