@@ -8,6 +8,12 @@ selected checkpoint was chosen on, "train_holdout" for ``selected.pt``) and ``se
 run's selection record: select_on, metric, best score and step, held-out scenes). Checkpoints
 written before the protocol carry ``best_val`` instead and still load.
 
+``tensor_sha256`` (``state_sha256``) is the SHA-256 of every tensor in the checkpoint, each with
+its place in the dict, dtype and shape: checked on every load, so a flipped byte inside a tensor
+is an error naming the file, and equal for bit-identical runs. The file itself is written with a
+fixed zip root (``archive/``, not the random temp-file name), so identical runs write identical
+bytes and the file's own sha256 proves it too. Files written before the hash load unchecked.
+
 Which checkpoint is scored (README "Checkpoints"): a run folder means its final ``last.pt``;
 ``selected.pt`` only when named. ``check_scorable`` refuses a checkpoint selected on the split
 a command is about to score; a legacy ``best.pt`` (chosen by val plan L2, without a record) is
@@ -16,6 +22,7 @@ taken as selected on val.
 
 from __future__ import annotations
 
+import hashlib
 import pickle
 import zipfile
 from pathlib import Path
@@ -43,12 +50,38 @@ class CheckpointError(ValueError):
     pass
 
 
+def state_sha256(state) -> str:
+    """SHA-256 over every tensor of a (nested) checkpoint dict: its key path, dtype, shape and raw
+    bytes, dict keys in sorted order; plain values and the ``tensor_sha256`` field do not count."""
+    digest = hashlib.sha256()
+
+    def walk(obj, where: str) -> None:
+        if isinstance(obj, torch.Tensor):
+            t = obj.detach().to("cpu").contiguous().reshape(-1)
+            digest.update(f"{where}:{t.dtype}:{tuple(obj.shape)}:".encode())
+            digest.update(t.view(torch.uint8).numpy().tobytes())
+        elif isinstance(obj, dict):
+            for key in sorted(obj, key=str):
+                if key != "tensor_sha256":
+                    walk(obj[key], f"{where}/{key}")
+        elif isinstance(obj, (list, tuple)):
+            for i, item in enumerate(obj):
+                walk(item, f"{where}[{i}]")
+
+    walk(state, "")
+    return digest.hexdigest()
+
+
 def save_checkpoint(path, state: dict) -> None:
+    full = {"format": FORMAT, **state}
+    full["tensor_sha256"] = state_sha256(full)
     try:
-        with atomic_path(path) as tmp:
-            torch.save({"format": FORMAT, **state}, tmp)
-    except OSError as e:  # disk full, folder gone: name the file (the temp file is already removed)
-        raise CheckpointError(f"cannot write checkpoint {path}: {e.strerror or e}") from None
+        # through an open file, torch names the zip's root folder "archive", not after the temp file
+        with atomic_path(path) as tmp, open(tmp, "wb") as f:
+            torch.save(full, f)
+    except (OSError, RuntimeError) as e:  # disk full (torch raises RuntimeError), folder gone: name the file
+        reason = e.strerror if isinstance(e, OSError) and e.strerror else str(e).strip().splitlines()[0]
+        raise CheckpointError(f"cannot write checkpoint {path} (the previous one, if any, is kept): {reason}") from None
 
 
 def resolve_checkpoint(path) -> Path:
@@ -81,6 +114,9 @@ def load_checkpoint(path) -> dict:
         raise CheckpointError(f"checkpoint {path} lacks field(s) {', '.join(missing)}; expected a file written by `causalvad train`")
     if state["format"] != FORMAT:
         raise CheckpointError(f"checkpoint {path}: field 'format' is {state['format']!r}, expected {FORMAT!r}")
+    if "tensor_sha256" in state and state_sha256(state) != state["tensor_sha256"]:
+        raise CheckpointError(f"checkpoint {path}: its tensors do not match its field 'tensor_sha256' (the file was altered "
+                              "or corrupted after it was written); retrain, or restore the file")
     state["path"] = str(path)
     return state
 

@@ -394,10 +394,14 @@ def test_disk_full_names_the_file_and_leaves_no_temp_file(env, tmp_path, capsys,
     def full(*args, **kwargs):
         raise OSError(errno.ENOSPC, "No space left on device")
 
+    def torch_full(*args, **kwargs):  # what torch.save raises on a full disk: a RuntimeError, not an OSError
+        raise RuntimeError("[enforce fail at inline_container.cc:778] . PytorchStreamWriter failed writing file data/3: "
+                           "file write failed")
+
     if target == "checkpoint":
-        monkeypatch.setattr("causalvad.engine.checkpoint.torch.save", full)
+        monkeypatch.setattr("causalvad.engine.checkpoint.torch.save", torch_full)
         argv = ["train", "--data", str(env["store"]), "--out", str(tmp_path / "run"), *TRAIN, "--max-steps", "2"]
-        needles = ["cannot write checkpoint", "last.pt", "No space left on device"]
+        needles = ["cannot write checkpoint", "last.pt", "file write failed"]
     else:
         monkeypatch.setattr("causalvad.data.store.np.lib.format.write_array", full)
         argv = ["generate", "--out", str(tmp_path / "world"), "--preset", "smoke", "--workers", "1", "--splits", "val"]

@@ -11,7 +11,7 @@ from sample_factory import make_sample
 
 from causalvad.engine.run_config import load_run_config, run_preset
 from causalvad.data.store import StoreWriter
-from causalvad.engine.checkpoint import CheckpointError, load_checkpoint
+from causalvad.engine.checkpoint import CheckpointError, load_checkpoint, state_sha256
 from causalvad.engine.inference import load_trained, predict
 from causalvad.engine.schedule import lr_factor
 from causalvad.engine.train import train
@@ -86,6 +86,7 @@ def test_corrupt_and_mismatched_checkpoints_are_named(small_store, tmp_path):
     state = torch.load(run / "last.pt", weights_only=True)
     first = next(iter(state["model"]))
     state["model"][first] = torch.zeros(3, 3, 3)
+    state["tensor_sha256"] = state_sha256(state)  # a well-formed checkpoint of another shape, not a tampered one
     torch.save(state, tmp_path / "mismatch.pt")
     with pytest.raises(CheckpointError, match="shape mismatch"):
         load_trained(tmp_path / "mismatch.pt")
