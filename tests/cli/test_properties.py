@@ -285,7 +285,7 @@ _BAD_BYTES = [b for b in range(32) if b not in (9, 10, 13)]
 def _nuscenes_export():
     """A one-scene, four-frame export (made once) and its conversion (the reference samples)."""
     if not hasattr(_nuscenes_export, "cached"):
-        from test_nuscenes_world import make_world
+        from nuscenes_world import make_world
 
         from causalvad.data.nuscenes_convert import convert_nuscenes
         from causalvad.data.nuscenes_export import export_samples

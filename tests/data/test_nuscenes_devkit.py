@@ -8,7 +8,7 @@ import shutil
 
 import numpy as np
 import pytest
-from test_nuscenes_world import make_world
+from nuscenes_world import make_world
 
 from causalvad.data.nuscenes_convert import convert_nuscenes
 from causalvad.data.nuscenes_export import export_samples

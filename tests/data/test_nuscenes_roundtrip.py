@@ -17,7 +17,7 @@ import math
 import numpy as np
 import pytest
 from scipy.optimize import linear_sum_assignment
-from test_nuscenes_world import make_world
+from nuscenes_world import make_world
 
 from causalvad.data.nuscenes_convert import convert_nuscenes, open_lazy_store
 from causalvad.data.nuscenes_export import export_samples
