@@ -12,7 +12,7 @@ from causalvad.audit.compare import compare_audits, format_comparison
 from causalvad.audit.format import format_agent_use, format_audit, format_mediation, format_probe
 from causalvad.audit.mediation import site_mediation, summarize_mediation
 from causalvad.audit.run import AuditConfig, run_audit, save_audit
-from causalvad.cli.common import add_command, fit_named_baseline, parse_planners
+from causalvad.cli.common import add_command, count, fit_named_baseline, parse_planners
 from causalvad.data.store import open_store
 from causalvad.eval.verdicts import claim_verdicts, testbed_bites, verdict_lines
 
@@ -56,10 +56,10 @@ def register(sub) -> None:
     p.add_argument("--splits", nargs="+", default=None, help="splits for the event metrics (default: val and every cf_* suite there)")
     p.add_argument("--by", action="append", default=[], metavar="KEY",
                    help="also split the event metrics by KEY (command, or any context key: intersection, road_type, ...); repeatable")
-    p.add_argument("--limit", type=int, default=0, help="first N frames of each split and first N pairs of each intervention (0 = all)")
+    p.add_argument("--limit", type=count(0), default=0, help="first N frames of each split and first N pairs of each intervention (0 = all)")
     p.add_argument("--out", required=True, help="AUDIT.json (its arrays go to the sibling AUDIT.npz)")
     p.add_argument("--figure", default=None, help="AUDIT.png: response error, sensitivity and event score with intervals")
-    p.add_argument("--bootstrap", type=int, default=2000, help="bootstrap replicates per interval")
+    p.add_argument("--bootstrap", type=count(1), default=2000, help="bootstrap replicates per interval")
     p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap, the scene derangement and the ego-mlp baseline")
     p.add_argument("--decel-threshold", type=float, default=1.0, help="m/s: speed drop that counts as braking (the world's)")
     p.add_argument("--accel-eps", type=float, default=0.5, help="m/s^2: smaller accelerations do not count for key frames")
@@ -71,10 +71,10 @@ def register(sub) -> None:
     p.add_argument("--checkpoint", required=True, help="run folder (its last.pt) or .pt file")
     p.add_argument("--data", required=True, help="world store folder")
     p.add_argument("--splits", nargs="+", default=["val", "cf_midblock_brake"], help="splits to diagnose (default: val cf_midblock_brake)")
-    p.add_argument("--limit", type=int, default=0, help="first N frames of each split (0 = all)")
+    p.add_argument("--limit", type=count(0), default=0, help="first N frames of each split (0 = all)")
     p.add_argument("--pairs", default=None, help="paired-intervention folder (causalvad interventions): add the site mediation of each")
     p.add_argument("--interventions", nargs="+", default=None, help="with --pairs: these interventions only (default: all)")
-    p.add_argument("--probe-frames", type=int, default=0,
+    p.add_argument("--probe-frames", type=count(0), default=0,
                    help="also probe what the agent queries entering planning hold (agent_probe.py): ridge regressions "
                         "fit on the first N train frames, R^2 on each split (0 = no probe; 2000 is plenty)")
     p.add_argument("--max-dist", type=float, default=2.0, help="m: centre distance within which a prediction matches a GT agent")
@@ -90,7 +90,7 @@ def register(sub) -> None:
     p.add_argument("--reference", required=True, help="the planner every difference is taken against (e.g. VAD)")
     p.add_argument("--control", default=None, help="the positive control whose gap to the reference decides whether the testbed bites")
     p.add_argument("--claims-of", default="CausalVAD", help="the planner the paper's claims are judged for (if among --planner)")
-    p.add_argument("--bootstrap", type=int, default=2000, help="bootstrap replicates")
+    p.add_argument("--bootstrap", type=count(1), default=2000, help="bootstrap replicates")
     p.add_argument("--seed", type=int, default=0, help="bootstrap seed")
     p.add_argument("--out", default=None, help="COMPARISON.json")
     p.add_argument("--figure", default=None, help="COMPARISON.png (bars per cause with intervals)")

@@ -23,6 +23,34 @@ def add_command(sub, name: str, handler, *, torch: bool = False, **parser_kwargs
     return parser
 
 
+def count(minimum: int):
+    """An argparse type: an integer >= ``minimum`` (0: a count where 0 means none or all; 1: a
+    size), else a usage error naming the value and what was expected."""
+
+    def parse(text):
+        try:
+            value = int(str(text).strip())
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"{value} is below {minimum}; expected an integer >= {minimum}")
+        return value
+
+    parse.__name__ = "integer"  # what argparse names in "invalid integer value"
+    return parse
+
+
+def non_negative(text) -> float:
+    """An argparse type: a finite number >= 0 (seconds, metres)."""
+    try:
+        value = float(str(text).strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (0.0 <= value < float("inf")):
+        raise argparse.ArgumentTypeError(f"{text} is not a finite number >= 0")
+    return value
+
+
 def presets_help() -> str:
     """The run presets for a --preset help text."""
     return " | ".join(PRESETS) + " (sparse-*: SparseDrive at that size, model.arch=sparsedrive)"

@@ -8,7 +8,7 @@ import json
 from pathlib import Path
 
 from causalvad.atomic import atomic_write_text
-from causalvad.cli.common import add_command, fit_named_baseline, parse_planners
+from causalvad.cli.common import add_command, count, fit_named_baseline, non_negative, parse_planners
 from causalvad.eval.verdicts import claim_verdicts, closed_loop_claims, verdict_lines
 from causalvad.sim import compare
 from causalvad.sim.compare import as_comparison, compare_drives, format_drive_comparison
@@ -30,21 +30,22 @@ def register(sub) -> None:
                    help="run folder (its last.pt) or .pt file, or constant-velocity | ego-mlp | expert | always-brake")
     p.add_argument("--data", required=True, help="world store folder (its recorded world config; ego-mlp trains on its train split)")
     p.add_argument("--split", default="val", help="split whose SCM the routes are drawn from (val, train, or a cf_* suite)")
-    p.add_argument("--routes", type=int, default=10, help="number of routes (route i is the same for every planner)")
+    p.add_argument("--routes", type=count(1), default=10, help="number of routes (route i is the same for every planner)")
     p.add_argument("--sim", default=None, metavar="highway:ENV",
                    help="drive zero-shot in highway-env instead of the world (ENV: intersection-v1, roundabout-v0, merge-v0, "
                         "highway-v0; needs the [highway] extra); --data still gives the raster's sensor model")
-    p.add_argument("--episodes", type=int, default=None, help="with --sim: number of episodes (seeds --first-route ...; default --routes)")
+    p.add_argument("--episodes", type=count(1), default=None, help="with --sim: number of episodes (seeds --first-route ...; default --routes)")
     p.add_argument("--first-route", type=int, default=0, help="index of the first route")
-    p.add_argument("--reactive", dest="reactive", action="store_true", default=False,
-                   help="the ego's lane group reacts to the simulated ego (the world's IDM)")
-    p.add_argument("--non-reactive", dest="reactive", action="store_false", help="agents replay their logs (default; NAVSIM's mode)")
+    agents = p.add_mutually_exclusive_group()
+    agents.add_argument("--reactive", dest="reactive", action="store_true", default=False,
+                        help="the ego's lane group reacts to the simulated ego (the world's IDM)")
+    agents.add_argument("--non-reactive", dest="reactive", action="store_false", help="agents replay their logs (default; NAVSIM's mode)")
     p.add_argument("--perturb", default=None, help="ego_velocity=FACTOR or ego_velocity=SPEEDmps on what the planner reads")
     p.add_argument("--replan-hz", type=float, default=2.0, help="re-planning rate (must divide the world's 10 Hz)")
-    p.add_argument("--pdms-every", type=float, default=2.0, help="seconds between the key frames PDMS scores (0: no PDMS)")
+    p.add_argument("--pdms-every", type=non_negative, default=2.0, help="seconds between the key frames PDMS scores (0: no PDMS)")
     p.add_argument("--duration", type=float, default=None, help="fixed route duration in s (default: drawn in 20..40)")
-    p.add_argument("--inertia", type=int, default=0, metavar="N", help="also run the inertia test on N routes")
-    p.add_argument("--video", type=int, default=0, metavar="K", help="write the first K rollouts as GIFs beside --out")
+    p.add_argument("--inertia", type=count(0), default=0, metavar="N", help="also run the inertia test on N routes")
+    p.add_argument("--video", type=count(0), default=0, metavar="K", help="write the first K rollouts as GIFs beside --out")
     p.add_argument("--seed", type=int, default=0, help="seed of the ego-mlp baseline")
     p.add_argument("--batch", type=int, default=8, metavar="N",
                    help="routes driven at once, the planner called once per step on all of them (does not change DRIVE.json)")
@@ -68,7 +69,7 @@ def register(sub) -> None:
     p.add_argument("--claims-of", default="CausalVAD",
                    help="the planner the paper's closed-loop claims (PDMS, DS, SR) are judged for, if among --planner; "
                         "with the ego velocity read as 0 by it and the reference, the zero-shot x0 PDMS claim instead")
-    p.add_argument("--bootstrap", type=int, default=2000, help="bootstrap replicates")
+    p.add_argument("--bootstrap", type=count(1), default=2000, help="bootstrap replicates")
     p.add_argument("--seed", type=int, default=0, help="bootstrap seed")
     p.add_argument("--out", default=None, help="DRIVE_COMPARISON.json")
 

@@ -6,7 +6,7 @@ import json
 import sys
 
 from causalvad.atomic import atomic_write_text
-from causalvad.cli.common import add_command, fit_named_baseline
+from causalvad.cli.common import add_command, count, fit_named_baseline
 from causalvad.data.store import open_store
 
 
@@ -26,8 +26,8 @@ def register(sub) -> None:
     p.add_argument("--data", required=True, help="store folder")
     p.add_argument("--split", default="val", help="split to predict (default val)")
     p.add_argument("--out", required=True, help="predictions .npz (arrays documented in the README)")
-    p.add_argument("--batch-size", type=int, default=8, help="samples per forward")
-    p.add_argument("--limit", type=int, default=0, help="first N samples only (0 = all)")
+    p.add_argument("--batch-size", type=count(1), default=8, help="samples per forward")
+    p.add_argument("--limit", type=count(0), default=0, help="first N samples only (0 = all)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
     p = add_command(
@@ -53,7 +53,7 @@ def register(sub) -> None:
     p.add_argument("--by", action="append", default=[], metavar="KEY",
                    help="also split the planning metrics by KEY: command (ST/LR), command_name, or any context key "
                         "of the world (intersection, road_type, cut_in, ...); repeatable")
-    p.add_argument("--limit", type=int, default=0, help="first N samples only (0 = all)")
+    p.add_argument("--limit", type=count(0), default=0, help="first N samples only (0 = all)")
     p.add_argument("--allow-partial", action="store_true",
                    help="score a predictions file that covers only part of the split (default: refused); "
                         "METRICS.json then records the coverage")

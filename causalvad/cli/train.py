@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from causalvad.cli.common import OVERRIDES_HELP, add_command, presets_help
+from causalvad.cli.common import OVERRIDES_HELP, add_command, count, presets_help
 from causalvad.config import apply_overrides
 from causalvad.engine.run_config import load_run_config, run_preset
 
@@ -39,7 +39,7 @@ def register(sub) -> None:
     p.add_argument("--k", default=None, help="k_o,k_m,k_a (default 10,3,6)")
     p.add_argument("--algorithm", choices=("kmeans++", "kmeans", "kmedoids"), default=None, help="clustering (default kmeans++, the paper's)")
     p.add_argument("--seed", type=int, default=None, help="clustering seed (default: scis.seed)")
-    p.add_argument("--batch-size", type=int, default=8, help="samples per forward")
+    p.add_argument("--batch-size", type=count(1), default=8, help="samples per forward")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("overrides", nargs="*", help="scis.* overrides, e.g. scis.collect=confident")
 
@@ -76,6 +76,9 @@ def _cmd_train(args) -> int:
             extra.append(f"scis.mode={args.scis}")
         cfg = apply_overrides(cfg, extra)
     dictionary = args.dictionary
+    if dictionary is not None and cfg.scis.mode == "none":
+        raise ValueError(f"--dictionary {dictionary} is given with scis.mode=none (the VAD baseline reads no dictionary); "
+                         "add --scis both|pdm|idm, or leave --dictionary out")
     if dictionary is None and cfg.scis.mode != "none" and (Path(args.out) / "last.pt").exists():
         dictionary = _recorded_dictionary(args.out)
     summary = train(cfg, args.data, args.out, resume=args.resume, dictionary_path=dictionary, progress=not args.quiet)

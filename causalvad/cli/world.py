@@ -105,7 +105,12 @@ def _cmd_interventions(args) -> int:
             raise ValueError(f"{flag} is {value}; expected a positive integer")
     if args.seed is not None and args.seed < 0:
         raise ValueError(f"--seed is {args.seed}; expected 0 or a positive integer")
-    names = check_interventions([n.strip() for n in args.interventions.split(",") if n.strip()] if args.interventions else None)
+    names = None
+    if args.interventions is not None:
+        names = [n.strip() for n in args.interventions.split(",") if n.strip()]
+        if not names:
+            raise ValueError(f"--interventions {args.interventions!r} names none; expected names such as jaywalker,weather")
+    names = check_interventions(names)
     pcfg = apply_overrides(pairs_preset(args.preset), args.overrides)
     extra = ([f"pairs={args.pairs}"] if args.pairs is not None else []) + ([f"seed={args.seed}"] if args.seed is not None else [])
     pcfg = apply_overrides(pcfg, extra)

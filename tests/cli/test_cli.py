@@ -100,3 +100,30 @@ def test_every_option_of_every_command_has_help(command):
     parser = build_parser()._subparsers._group_actions[0].choices[command]
     silent = [a.option_strings or [a.dest] for a in parser._actions if not a.help]
     assert silent == []
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["evaluate", "--data", "W", "--checkpoint", "constant-velocity", "--limit", "-1"], "argument --limit: -1 is below 0"),
+    (["predict", "--checkpoint", "R", "--data", "W", "--out", "p.npz", "--batch-size", "0"], "argument --batch-size: 0 is below 1"),
+    (["build-dictionary", "--checkpoint", "R", "--data", "W", "--out", "d.st", "--batch-size", "0"], "argument --batch-size"),
+    (["audit", "--checkpoint", "expert", "--data", "W", "--out", "a.json", "--limit", "-2"], "argument --limit"),
+    (["audit-compare", "--planner", "A=a.json", "--reference", "A", "--bootstrap", "0"], "argument --bootstrap: 0 is below 1"),
+    (["drive-compare", "--planner", "A=a.json", "--reference", "A", "--bootstrap", "-5"], "argument --bootstrap"),
+    (["drive", "--checkpoint", "expert", "--data", "W", "--out", "d.json", "--pdms-every", "-1"], "argument --pdms-every"),
+    (["drive", "--checkpoint", "expert", "--data", "W", "--out", "d.json", "--video", "-1"], "argument --video"),
+    (["drive", "--checkpoint", "expert", "--data", "W", "--out", "d.json", "--reactive", "--non-reactive"], "not allowed with"),
+])
+def test_a_bad_count_or_a_contradiction_is_a_usage_error_naming_the_option(argv, needle, capsys):
+    with pytest.raises(SystemExit) as done:
+        main(argv)
+    assert done.value.code == 2 and needle in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["interventions", "--data", "W", "--out", "P", "--interventions", ","], "--interventions ',' names none"),
+    (["train", "--data", "W", "--out", "R", "--preset", "smoke", "--dictionary", "d.safetensors"], "with scis.mode=none"),
+])
+def test_options_that_would_be_ignored_are_refused_before_any_work(argv, needle, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == 1 and needle in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
