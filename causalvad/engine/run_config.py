@@ -32,8 +32,10 @@ def run_preset(name: str, overrides: typing.Iterable[str] = ()) -> RunConfig:
     model.arch=privileged) with ``key=value`` overrides applied."""
     if name not in PRESETS:
         raise ConfigError(f"unknown preset {name!r}; presets: {', '.join(PRESETS)}")
-    cfg = RunConfig(preset=name, model=model_preset(name), train=train_preset(name), scis=SCISConfig())
-    return apply_overrides(cfg, overrides)
+    cfg = apply_overrides(RunConfig(preset=name, model=model_preset(name), train=train_preset(name), scis=SCISConfig()),
+                          overrides)
+    cfg.model.validate()  # a bad model.* value is named here, before any data is read
+    return cfg
 
 
 # Fields whose default changed after runs were saved without them: such a run was trained with

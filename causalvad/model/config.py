@@ -265,6 +265,12 @@ class ModelConfig:
             raise ValueError(f"ModelConfig.ego_status is {self.ego_status!r}; expected one of {EGO_STATUS_MODES}")
         if self.backbone not in BACKBONES:
             raise ValueError(f"ModelConfig.backbone is {self.backbone!r}; expected one of {BACKBONES}")
+        for name in ("embed_dim", "num_heads", "ffn_dim", "num_object_queries", "num_map_queries"):
+            value = getattr(self, name, None)
+            if value is not None and value < 1:
+                raise ValueError(f"ModelConfig.{name} (model.{name}) is {value}; expected a positive integer")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"ModelConfig.dropout (model.dropout) is {self.dropout}; expected a probability in [0, 1)")
         if self.embed_dim % self.num_heads or self.embed_dim % 2:
             raise ValueError(f"ModelConfig.embed_dim={self.embed_dim} must be even and divisible by num_heads={self.num_heads}")
         if self.sca_points % len(self.pillar_heights):

@@ -127,3 +127,11 @@ def test_options_that_would_be_ignored_are_refused_before_any_work(argv, needle,
     monkeypatch.chdir(tmp_path)
     assert main(argv) == 1 and needle in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("override, needle", [("model.embed_dim=-8", "model.embed_dim) is -8"),
+                                              ("model.dropout=2.0", "model.dropout) is 2.0")])
+def test_a_bad_model_value_is_named_before_any_data_is_read(override, needle, tmp_path, capsys):
+    assert main(["train", "--data", str(tmp_path / "no-world"), "--out", str(tmp_path / "run"), "--preset", "smoke", override]) == 1
+    err = capsys.readouterr().err
+    assert needle in err and "no-world" not in err and not (tmp_path / "run").exists()
