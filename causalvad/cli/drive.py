@@ -29,7 +29,7 @@ def register(sub) -> None:
     p.add_argument("--checkpoint", required=True,
                    help="run folder (its last.pt) or .pt file, or constant-velocity | ego-mlp | expert | always-brake")
     p.add_argument("--data", required=True, help="world store folder (its recorded world config; ego-mlp trains on its train split)")
-    p.add_argument("--split", default="val", help="split whose SCM the routes are drawn from (val, train, or a cf_* suite)")
+    p.add_argument("--split", default=None, help="split whose SCM the routes are drawn from (val, train, or a cf_* suite) (default val; not with --sim)")
     p.add_argument("--routes", type=count(1), default=10, help="number of routes (route i is the same for every planner)")
     p.add_argument("--sim", default=None, metavar="highway:ENV",
                    help="drive zero-shot in highway-env instead of the world (ENV: intersection-v1, roundabout-v0, merge-v0, "
@@ -83,13 +83,18 @@ def _cmd_drive(args) -> int:
     if not str(args.out).endswith(".json"):
         raise ValueError(f"--out {args.out}: expected a file name ending in .json")
     env_id = parse_sim(args.sim) if args.sim else None  # a bad environment is named before anything is read
+    if env_id is not None and (args.split is not None or args.inertia > 0):
+        given = " and ".join(flag for flag, on in (("--split", args.split is not None), ("--inertia", args.inertia > 0)) if on)
+        raise ValueError(f"{given} drive the world's own routes; with --sim {args.sim} the episodes are highway-env's "
+                         "(--episodes, --first-route): leave it out")
+    split = args.split or "val"
     world = read_world_config(args.data)
     perturb = parse_perturb(args.perturb)
     fit_named_baseline(args.checkpoint, args.data, args.seed)
     if env_id is not None:
         return _drive_highway(args, env_id, world, perturb)
     video_dir = Path(args.out).parent / (Path(args.out).stem + "_videos") if args.video > 0 else None
-    result = run_drive(world, args.split, args.checkpoint, data_dir=args.data, routes=args.routes, reactive=args.reactive,
+    result = run_drive(world, split, args.checkpoint, data_dir=args.data, routes=args.routes, reactive=args.reactive,
                        perturb=perturb, replan_hz=args.replan_hz, pdms_every_s=args.pdms_every, first_route=args.first_route,
                        video=args.video, video_dir=video_dir, progress=not args.quiet, duration_s=args.duration, seed=args.seed,
                        batch=args.batch, planner_batch=args.planner_batch, workers=args.workers)

@@ -135,3 +135,10 @@ def test_a_bad_model_value_is_named_before_any_data_is_read(override, needle, tm
     assert main(["train", "--data", str(tmp_path / "no-world"), "--out", str(tmp_path / "run"), "--preset", "smoke", override]) == 1
     err = capsys.readouterr().err
     assert needle in err and "no-world" not in err and not (tmp_path / "run").exists()
+
+
+def test_world_only_drive_options_are_refused_with_sim(tmp_path, capsys):
+    for extra in (["--split", "train"], ["--inertia", "3"]):
+        assert main(["drive", "--sim", "highway:merge-v0", "--checkpoint", "constant-velocity", "--data", str(tmp_path),
+                     "--out", str(tmp_path / "d.json"), *extra]) == 1
+        assert f"{extra[0]} drive the world's own routes" in capsys.readouterr().err
