@@ -199,6 +199,9 @@ def list_interventions(pairs_dir) -> list[Intervention]:
     if not root.is_dir():
         raise FileNotFoundError(f"--pairs {root}: no such folder; expected the output of `causalvad interventions`")
     index = root / "pairs.json"
+    if not index.exists() and (root / "train" / "manifest.json").exists():
+        raise ValueError(f"--pairs {root} is a world store (it holds a train split), not a pairs folder; write one "
+                         f"with `causalvad interventions --data {root} --out PAIRS`")
     if not index.exists():
         splits = list_splits(root)
         if not splits:

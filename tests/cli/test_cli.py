@@ -142,3 +142,11 @@ def test_world_only_drive_options_are_refused_with_sim(tmp_path, capsys):
         assert main(["drive", "--sim", "highway:merge-v0", "--checkpoint", "constant-velocity", "--data", str(tmp_path),
                      "--out", str(tmp_path / "d.json"), *extra]) == 1
         assert f"{extra[0]} drive the world's own routes" in capsys.readouterr().err
+
+
+def test_agent_use_of_a_baseline_and_pairs_that_are_a_world_store_are_named(store_dir, capsys):
+    assert main(["agent-use", "--checkpoint", "constant-velocity", "--data", str(store_dir)]) == 1
+    assert "is a baseline: it has no planning sites" in capsys.readouterr().err
+    assert main(["audit", "--checkpoint", "expert", "--data", str(store_dir), "--pairs", str(store_dir),
+                 "--out", str(store_dir.parent / "a.json"), "--quiet"]) == 1
+    assert "is a world store (it holds a train split), not a pairs folder" in capsys.readouterr().err
