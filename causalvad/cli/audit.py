@@ -148,10 +148,8 @@ def _mediation(model, pairs_dir, kinds: dict, seed: int, progress: bool) -> dict
 def _cmd_agent_use(args) -> int:
     from causalvad.audit.agent_use import agent_use, summarize_agent_use  # heavy: torch
     from causalvad.engine.inference import load_trained  # heavy: torch
-    from causalvad.eval.planners import PLANNER_NAMES
+    from causalvad.eval.planners import PLANNER_NAMES  # heavy: torch
 
-    if args.probe_frames < 0:
-        raise ValueError(f"--probe-frames is {args.probe_frames}; expected 0 (no probe) or a number of train frames")
     if args.max_dist <= 0:
         raise ValueError(f"--max-dist is {args.max_dist}; expected a distance > 0 (m)")
     if args.checkpoint in PLANNER_NAMES:

@@ -100,5 +100,6 @@ def test_agent_use_with_a_probe_on_a_smoke_run(tmp_path_factory, capsys):
     assert val["agents"]["x"]["rows"] == val["objects"]["x"]["rows"] == val["decoded"]["x"]["rows"]
     assert len(val["agents"]["speed"]["ci"]) == 2
     assert "what the agent path holds" in capsys.readouterr().out
-    assert main(["agent-use", "--checkpoint", str(run), "--data", str(world), "--probe-frames", "-1"]) == 1
-    assert "--probe-frames is -1" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as done:  # a usage error, before anything loads
+        main(["agent-use", "--checkpoint", str(run), "--data", str(world), "--probe-frames", "-1"])
+    assert done.value.code == 2 and "argument --probe-frames: -1 is below 0" in capsys.readouterr().err
