@@ -91,39 +91,31 @@ def _cmd_drive(args) -> int:
     world = read_world_config(args.data)
     perturb = parse_perturb(args.perturb)
     fit_named_baseline(args.checkpoint, args.data, args.seed)
+    video_dir = Path(args.out).parent / (Path(args.out).stem + "_videos") if args.video > 0 else None
     if env_id is not None:
-        return _drive_highway(args, env_id, world, perturb)
-    video_dir = Path(args.out).parent / (Path(args.out).stem + "_videos") if args.video > 0 else None
-    result = run_drive(world, split, args.checkpoint, data_dir=args.data, routes=args.routes, reactive=args.reactive,
-                       perturb=perturb, replan_hz=args.replan_hz, pdms_every_s=args.pdms_every, first_route=args.first_route,
-                       video=args.video, video_dir=video_dir, progress=not args.quiet, duration_s=args.duration, seed=args.seed,
-                       batch=args.batch, planner_batch=args.planner_batch, workers=args.workers)
-    if args.inertia > 0:
-        from causalvad.sim.inertia import run_inertia  # heavy: as above
+        from causalvad.sim.highway.drive import format_highway, run_highway_drive  # optional: highway-env
 
-        result["inertia"] = run_inertia(world, args.checkpoint, data_dir=args.data, routes=args.inertia, perturb=perturb,
-                                        reactive=args.reactive, seed=args.seed, batch=args.batch,
-                                        planner_batch=args.planner_batch)
+        episodes = args.episodes if args.episodes is not None else args.routes
+        result = run_highway_drive(world, env_id, args.checkpoint, data_dir=args.data, episodes=episodes,
+                                   first_episode=args.first_route, perturb=perturb, replan_hz=args.replan_hz,
+                                   video=args.video, video_dir=video_dir, progress=not args.quiet, seed=args.seed)
+        summary, videos = [format_drive(result), format_highway(result)], min(args.video, episodes)
+    else:
+        result = run_drive(world, split, args.checkpoint, data_dir=args.data, routes=args.routes, reactive=args.reactive,
+                           perturb=perturb, replan_hz=args.replan_hz, pdms_every_s=args.pdms_every,
+                           first_route=args.first_route, video=args.video, video_dir=video_dir, progress=not args.quiet,
+                           duration_s=args.duration, seed=args.seed, batch=args.batch, planner_batch=args.planner_batch,
+                           workers=args.workers, profile=args.profile, pdms_profile=args.pdms_profile)
+        if args.inertia > 0:
+            from causalvad.sim.inertia import run_inertia  # heavy: as above
+
+            result["inertia"] = run_inertia(world, args.checkpoint, data_dir=args.data, routes=args.inertia, perturb=perturb,
+                                            reactive=args.reactive, seed=args.seed, batch=args.batch,
+                                            planner_batch=args.planner_batch)
+        summary, videos = [format_drive(result)], args.video
     write_drive_json(args.out, result)
-    print(format_drive(result))
-    print(f"wrote {args.out}" + (f" and {args.video} video(s) in {video_dir}" if video_dir else ""))
-    return 0
-
-
-def _drive_highway(args, env_id: str, world, perturb) -> int:
-    """``drive --sim highway:ENV``: the episodes in highway-env (the [highway] extra)."""
-    from causalvad.sim.drive import format_drive, write_drive_json  # heavy: as in _cmd_drive
-    from causalvad.sim.highway.drive import format_highway, run_highway_drive  # optional: highway-env
-
-    episodes = args.episodes if args.episodes is not None else args.routes
-    video_dir = Path(args.out).parent / (Path(args.out).stem + "_videos") if args.video > 0 else None
-    result = run_highway_drive(world, env_id, args.checkpoint, data_dir=args.data, episodes=episodes,
-                               first_episode=args.first_route, perturb=perturb, replan_hz=args.replan_hz,
-                               video=args.video, video_dir=video_dir, progress=not args.quiet, seed=args.seed)
-    write_drive_json(args.out, result)
-    print(format_drive(result))
-    print(format_highway(result))
-    print(f"wrote {args.out}" + (f" and {min(args.video, episodes)} video(s) in {video_dir}" if video_dir else ""))
+    print("\n".join(summary))
+    print(f"wrote {args.out}" + (f" and {videos} video(s) in {video_dir}" if video_dir else ""))
     return 0
 
 

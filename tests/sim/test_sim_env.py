@@ -145,6 +145,12 @@ def test_drive_command_writes_json_and_video(tmp_path):
     assert result["inertia"]["false_start_rate"] == 0.0
     gif = tmp_path / "DRIVE_videos" / "route-val-0000.gif"
     assert gif.exists() and gif.read_bytes()[:3] == b"GIF"
+    assert result["profile"]["driving"]["name"] == "bench2drive" and result["profile"]["pdms"]["name"] == "navsim-v1"
+    legacy = tmp_path / "LEGACY.json"  # the profiles the command line names are the ones scored and recorded
+    assert main(["drive", "--checkpoint", "expert", "--data", str(data), "--routes", "1", "--duration", "20",
+                 "--pdms-every", "4", "--profile", "legacy", "--pdms-profile", "navsim-v1-box", "--out", str(legacy), "--quiet"]) == 0
+    recorded = json.loads(legacy.read_text())["profile"]
+    assert (recorded["driving"]["name"], recorded["pdms"]["name"]) == ("legacy", "navsim-v1-box")
     assert main(["drive", "--checkpoint", str(tmp_path / "nope"), "--data", str(data), "--out", str(out), "--quiet"]) == 1
     assert main(["drive", "--checkpoint", "expert", "--data", str(data), "--out", str(tmp_path / "x.txt")]) == 1
 
