@@ -1,5 +1,6 @@
-"""The cross-paradigm table of `reproduce --full` (issue 14): the pure table builder against hand-computed
-mean ± std, and the stage end to end on the smoke world with the smoke presets."""
+"""The cross-paradigm table of `reproduce --full`: the pure table builder against hand-computed
+mean ± std, and the stage on the smoke world with the smoke presets (the whole `--full` run is
+checked once, in test_reproduce.py)."""
 
 import json
 import math
@@ -172,22 +173,3 @@ def test_a_second_stage_run_redoes_nothing(stage_run):
     again, _ = run()
     assert [f.stat().st_mtime_ns for f in files] == before
     assert json.dumps(again) == json.dumps(cells)  # NaN-safe comparison
-
-
-@pytest.mark.slow
-def test_reproduce_full_writes_the_cross_paradigm_table(tmp_path):
-    from causalvad.reproduce.pipeline import reproduce
-
-    reproduce("smoke", tmp_path, full=True, overrides=OVERRIDES, sparse_i_stages=2, progress=False)
-    tables = json.loads((tmp_path / "tables.json").read_text())
-    assert list(tables["cross_paradigm"]) == list(ROWS)
-    assert set(tables["std"]["cross_paradigm"]) == set(ROWS)
-    assert tables["cross_paradigm"]["VAD"]["L2"] == tables["main"]["VAD"]["L2"]  # the VAD rows are reproduce's own runs
-    assert {"SparseDrive", "SparseDrive + SCIS", "SparseDrive-I", "SparseDrive-I + SCIS"} <= set(tables["meta"]["checkpoints"])
-    # the event columns are Table 8b's numbers for the VAD rows (same checkpoint, frames and event function)
-    for row, method in (("VAD", "VAD"), ("VAD + SCIS", "CausalVAD")):
-        for metric in EVENT_METRICS:
-            table8 = tables["audit"]["metrics"][f"events/val/{metric}"][method]["mean"]
-            mine = tables["cross_paradigm"][row]["events"][metric]
-            assert (table8 is None and mine != mine) or mine == pytest.approx(table8), (row, metric)
-    assert (tmp_path / "cross_paradigm.md").exists() and (tmp_path / "runs" / "sparsedrive-i2-scis-s0" / "summary.json").exists()

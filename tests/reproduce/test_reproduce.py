@@ -7,6 +7,7 @@ import shutil
 import pytest
 
 from causalvad.reproduce.controls import ORACLE, REFERENCE_PLANNERS
+from causalvad.reproduce.cross_paradigm import EVENT_METRICS, ROWS
 from causalvad.reproduce.pipeline import (
     BASELINES,
     CONTEXT_NOISE,
@@ -76,9 +77,10 @@ def test_a_second_run_redoes_no_finished_stage(smoke_run, tmp_path):
 
 
 @pytest.mark.slow
-def test_full_adds_the_four_ablations(smoke_run, tmp_path):
+def test_full_adds_the_ablations_controls_and_cross_paradigm_table(smoke_run, tmp_path):
+    """One smoke `--full` run (about 8 minutes on 2 cores) checks everything `--full` adds."""
     out, _ = _own_copy(smoke_run, tmp_path)
-    report = reproduce("smoke", out, full=True, progress=False)
+    report = reproduce("smoke", out, full=True, sparse_i_stages=2, progress=False)
     tables = json.loads((out / "tables.json").read_text())
     assert set(tables["ablation_modules"]) == {"PDM only", "IDM only", "PDM + IDM"}
     assert set(tables["ablation_dictionary_size"]) == {"(5,2,3)", "(10,3,6)", "(20,5,10)"}
@@ -100,6 +102,17 @@ def test_full_adds_the_four_ablations(smoke_run, tmp_path):
     assert "ego_dropout: 0.5" in (out / "runs" / "ego-dropout-s0" / "config.yaml").read_text()
     assert "closed_loop" in tables and tables["meta"]["closed_loop"] is True
     assert "markdown" in tables["highway"] and "intersection-v1" in tables["highway"]["markdown"]
+    # the cross-paradigm table: its VAD rows are reproduce's own runs, its event columns Table 8b's numbers
+    assert list(tables["cross_paradigm"]) == list(ROWS)
+    assert set(tables["std"]["cross_paradigm"]) == set(ROWS)
+    assert tables["cross_paradigm"]["VAD"]["L2"] == tables["main"]["VAD"]["L2"]
+    assert {"SparseDrive", "SparseDrive + SCIS", "SparseDrive-I", "SparseDrive-I + SCIS"} <= set(tables["meta"]["checkpoints"])
+    for row, method in (("VAD", "VAD"), ("VAD + SCIS", "CausalVAD")):
+        for metric in EVENT_METRICS:
+            table8 = tables["audit"]["metrics"][f"events/val/{metric}"][method]["mean"]
+            mine = tables["cross_paradigm"][row]["events"][metric]
+            assert (table8 is None and mine != mine) or mine == pytest.approx(table8), (row, metric)
+    assert (out / "cross_paradigm.md").exists() and (out / "runs" / "sparsedrive-i2-scis-s0" / "summary.json").exists()
 
 
 @pytest.mark.slow
