@@ -10,10 +10,12 @@ from pathlib import Path
 from causalvad.atomic import atomic_write_text
 from causalvad.audit.compare import compare_audits, format_comparison
 from causalvad.audit.format import format_agent_use, format_audit, format_mediation, format_probe
+from causalvad.audit.gap_share import family_gap_shares, gap_share_lines
 from causalvad.audit.mediation import site_mediation, summarize_mediation
 from causalvad.audit.run import AuditConfig, run_audit, save_audit
 from causalvad.cli.common import add_command, count, fit_named_baseline, parse_planners
 from causalvad.data.store import open_store
+from causalvad.eval.family_bite import family_bite, family_bite_lines
 from causalvad.eval.verdicts import claim_verdicts, testbed_bites, verdict_lines
 
 AUDIT_DESCRIPTION = (
@@ -90,6 +92,13 @@ def register(sub) -> None:
     p.add_argument("--reference", required=True, help="the planner every difference is taken against (e.g. VAD)")
     p.add_argument("--control", default=None, help="the positive control whose gap to the reference decides whether the testbed bites")
     p.add_argument("--claims-of", default="CausalVAD", help="the planner the paper's claims are judged for (if among --planner)")
+    p.add_argument("--interventional", default=None, metavar="NAME",
+                   help="the interventional control (train.pairs): judge the family's bite with the right control per item "
+                        "(eval/family_bite.py: causes and agent-borne suites against NAME, spurious and map-borne against "
+                        "--control, both against --reference as the plain planner)")
+    p.add_argument("--gap-of", action="append", default=[], metavar="NAME",
+                   help="with --interventional: the share of each item's plain -> control gap that NAME closes, with its "
+                        "interval (repeatable; default: --claims-of when given)")
     p.add_argument("--bootstrap", type=count(1), default=2000, help="bootstrap replicates")
     p.add_argument("--seed", type=int, default=0, help="bootstrap seed")
     p.add_argument("--out", default=None, help="COMPARISON.json")
@@ -186,8 +195,13 @@ def _cmd_compare(args) -> int:
     planners = parse_planners(args.planner)
     if args.reference not in planners:
         raise ValueError(f"--reference {args.reference!r} is not among the planners ({', '.join(planners)})")
-    if args.control is not None and args.control not in planners:
-        raise ValueError(f"--control {args.control!r} is not among the planners ({', '.join(planners)})")
+    for option, name in (("--control", args.control), ("--interventional", args.interventional), *(("--gap-of", g) for g in args.gap_of)):
+        if name is not None and name not in planners:
+            raise ValueError(f"{option} {name!r} is not among the planners ({', '.join(planners)})")
+    if (args.interventional or args.gap_of) and args.control is None:
+        raise ValueError("--interventional and --gap-of need --control (the exposure-preserving oracle of the same family)")
+    if args.gap_of and args.interventional is None:
+        raise ValueError("--gap-of needs --interventional: a gap is plain -> the control that judges each item")
     comparison = compare_audits(planners, reference=args.reference, n_boot=args.bootstrap, seed=args.seed)
     result = {"comparison": comparison}
     print(format_comparison(comparison))
@@ -199,6 +213,14 @@ def _cmd_compare(args) -> int:
               f"{won['causal']}/{of['causal']} causes, {won['spurious']}/{of['spurious']} spurious interventions "
               f"({testbed['seeds']} seeds): {'bites' if testbed['bites'] else 'does not bite'}"
               + ("" if testbed["judged"] else " (not judged: fewer than 3 seeds)"))
+    if args.interventional is not None:
+        bite = family_bite(comparison, interventional=args.interventional, oracle=args.control)
+        candidates = args.gap_of or ([args.claims_of] if args.claims_of in planners else [])
+        result["family_bite"] = bite
+        result["gap_shares"] = family_gap_shares(planners, bite, candidates, n_boot=args.bootstrap, seed=args.seed)
+        print("\n" + "\n".join(family_bite_lines(bite)))
+        if candidates:
+            print("\n" + "\n".join(gap_share_lines(result["gap_shares"])))
     if args.claims_of in planners:
         result["verdicts"] = claim_verdicts(comparison, planner=args.claims_of)
         print("\n" + "\n".join(verdict_lines(result["verdicts"])))
