@@ -89,7 +89,8 @@ class Targets:
     boxes (B,N,7) x, y, z, w, l, h, yaw; velocities (B,N,2); labels (B,N) int64 (-1 padding);
     box_mask (B,N) bool; agent_future (B,N,6,2); agent_future_yaw (B,N,6); agent_future_mask
     (B,N,6) bool; map_polylines (B,M,20,2); map_labels (B,M) int64 (-1 padding); map_mask (B,M)
-    bool; ego_future (B,6,2); ego_future_mask (B,6) bool.
+    bool; ego_future (B,6,2); ego_future_mask (B,6) bool; plan_weight (B,) float or None (the
+    imitation weight of each frame, set by training with ``train.keyframe_weight``; None = 1).
     """
 
     boxes: torch.Tensor
@@ -104,6 +105,7 @@ class Targets:
     map_mask: torch.Tensor
     ego_future: torch.Tensor
     ego_future_mask: torch.Tensor
+    plan_weight: torch.Tensor | None = None  # (B,) imitation weight per frame (train.keyframe_weight); None = 1
 
     def to(self, device) -> "Targets":
         return _map_tensors(self, lambda t: t.to(device))

@@ -58,6 +58,11 @@ class TrainConfig:
     # the train SCM; pair_share of the train frames are replaced by both arms of its pairs, same frame budget
     pairs: str = ""  # "" = no pairs
     pair_share: float = 0.175
+    # key-frame weighting (engine/keyframe_weight.py, Wen et al.): each frame's imitation loss weighted by
+    # 1 + keyframe_weight * min(action change / keyframe_scale, keyframe_cap), normalised to mean 1 per batch
+    keyframe_weight: float = 0.0  # 0 = off
+    keyframe_scale: float = 1.0  # m/s^2
+    keyframe_cap: float = 5.0
 
 
 SELECT_ON = ("none", "train_holdout")
@@ -103,6 +108,11 @@ def check_train_config(cfg: TrainConfig) -> None:
                          "held out of train); selecting on val or any scored split is not offered")
     if cfg.pairs and not 0.0 < cfg.pair_share < 1.0:
         bad("pair_share", "a fraction in (0, 1) of the train frames replaced by pair arms, e.g. 0.175")
+    for name in ("keyframe_weight", "keyframe_cap"):
+        if not (isinstance(getattr(cfg, name), (int, float)) and getattr(cfg, name) >= 0):
+            bad(name, "a number >= 0 (keyframe_weight 0 = off)")
+    if not (isinstance(cfg.keyframe_scale, (int, float)) and cfg.keyframe_scale > 0):
+        bad("keyframe_scale", "an acceleration > 0 in m/s^2, e.g. 1.0")
     if not (isinstance(cfg.holdout_fraction, (int, float)) and 0.0 < cfg.holdout_fraction < 1.0):
         bad("holdout_fraction", "a fraction in (0, 1) of the train scenes, e.g. 0.05")
 

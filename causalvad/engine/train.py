@@ -33,6 +33,7 @@ from causalvad.engine.build import build_model, loss_function, parameter_groups
 from causalvad.engine.checkpoint import epoch_checkpoint_name, load_model_state, save_checkpoint
 from causalvad.engine.config import check_train_config
 from causalvad.engine.ego_dropout import drop_ego_status, ego_dropout_mask
+from causalvad.engine.keyframe_weight import keyframe_weights
 from causalvad.engine.pair_mix import check_resumed_pairs, mix_pairs
 from causalvad.engine.precision import autocast
 from causalvad.engine.resume import check_resumed_dictionary, decide_resume, prepare_dictionary
@@ -278,7 +279,11 @@ def train(cfg: RunConfig, data_dir, out_dir, resume: bool = False, dictionary_pa
                 factor = lr_factor(step, total_steps, cfg.train.warmup_steps, cfg.train.warmup_ratio, cfg.train.min_lr_ratio)
                 for group in optimizer.param_groups:
                     group["lr"] = cfg.train.lr * group.get("lr_mult", 1.0) * factor
-                inputs, dropped = batch.inputs, None
+                inputs, targets, dropped = batch.inputs, batch.targets, None
+                if cfg.train.keyframe_weight > 0:  # from the true ego status, before any dropout
+                    targets = dataclasses.replace(targets, plan_weight=keyframe_weights(
+                        inputs.ego_status, targets.ego_future, targets.ego_future_mask, cfg.train.keyframe_weight,
+                        cfg.train.keyframe_scale, cfg.train.keyframe_cap))
                 if cfg.train.ego_dropout > 0:
                     dropped = ego_dropout_mask(len(batch), cfg.train.ego_dropout, cfg.train.seed, step).to(info.device)
                     inputs = drop_ego_status(inputs, dropped)
@@ -286,7 +291,7 @@ def train(cfg: RunConfig, data_dir, out_dir, resume: bool = False, dictionary_pa
                 with autocast(info.device, cfg.train.amp):  # train.amp=bf16: bfloat16 autocast (engine/precision.py)
                     outputs = ddp_model(inputs, prev_bev=prev_bev)
                     _check_finite_outputs(outputs, step)
-                    terms = loss_fn(outputs, batch.targets)
+                    terms = loss_fn(outputs, targets)
                 _check_finite(terms, step)
                 optimizer.zero_grad(set_to_none=True)
                 terms["total"].backward()

@@ -222,23 +222,31 @@ def motion_loss(trajs_rel, scores, matches, targets: Targets, cfg: LossConfig):
     return reg_sum / norm, sigmoid_focal_sum(scores, cls_target, cfg.focal_alpha, cfg.focal_gamma) / norm
 
 
-def planning_imitation(plan: torch.Tensor, ego_future: torch.Tensor, mask: torch.Tensor, target: str = "offsets") -> torch.Tensor:
-    """plan, ego_future (B,T,2) positions (m) of the commanded head and the GT; mask (B,T).
-    Mean |diff| over valid (step, coordinate) entries, on per-step offsets (VAD) or positions.
-    The ``plan_l1_norm="commanded_valid"`` variant (ours before; VAD: ``planning_imitation_all_heads``)."""
+def planning_imitation(plan: torch.Tensor, ego_future: torch.Tensor, mask: torch.Tensor, target: str = "offsets",
+                       weight: torch.Tensor | None = None) -> torch.Tensor:
+    """plan, ego_future (B,T,2) positions (m) of the commanded head and the GT; mask (B,T);
+    weight (B,) per frame or None. Mean |diff| over valid (step, coordinate) entries (weighted),
+    on per-step offsets (VAD) or positions. The ``plan_l1_norm="commanded_valid"`` variant (ours
+    before; VAD: ``planning_imitation_all_heads``)."""
     if target == "offsets":
         plan, ego_future = step_offsets(plan), step_offsets(ego_future)
     m = mask.to(plan.dtype)[..., None]
+    if weight is not None:
+        m = m * weight.to(plan.dtype)[:, None, None]
     return ((plan - ego_future).abs() * m).sum() / (2.0 * m.sum()).clamp(min=1.0)
 
 
-def planning_imitation_all_heads(plan_all: torch.Tensor, ego_future: torch.Tensor, mask: torch.Tensor, command: torch.Tensor, target: str = "offsets") -> torch.Tensor:
+def planning_imitation_all_heads(plan_all: torch.Tensor, ego_future: torch.Tensor, mask: torch.Tensor, command: torch.Tensor,
+                                 target: str = "offsets", weight: torch.Tensor | None = None) -> torch.Tensor:
     """plan_all (B,C,T,2) positions (m) of every command head; ego_future (B,T,2); mask (B,T);
-    command (B,) int64. As VAD's ``loss_plan_reg``: L1 against the GT repeated over the heads,
-    weight = one-hot(command) x step mask, mmdet's mean over all B*C*T*2 entries."""
+    command (B,) int64; weight (B,) per frame or None. As VAD's ``loss_plan_reg``: L1 against the
+    GT repeated over the heads, weight = one-hot(command) x step mask (x the frame's weight),
+    mmdet's mean over all B*C*T*2 entries."""
     if target == "offsets":
         plan_all, ego_future = step_offsets(plan_all), step_offsets(ego_future)
     onehot = F.one_hot(command.long(), plan_all.shape[1]).to(plan_all.dtype)  # (B,C)
+    if weight is not None:
+        onehot = onehot * weight.to(plan_all.dtype)[:, None]
     w = onehot[:, :, None, None] * mask.to(plan_all.dtype)[:, None, :, None]  # (B,C,T,1)
     diff = (plan_all - ego_future[:, None]).abs()
     return (diff * w).sum() / diff.numel()
@@ -387,9 +395,10 @@ def planning_terms(outputs, targets: Targets, cfg: LossConfig) -> dict[str, torc
     mask = targets.ego_future_mask.to(dev)
     plan = outputs.plan
     if cfg.plan_l1_norm == "all_heads":
-        imitation = planning_imitation_all_heads(outputs.plan_all, targets.ego_future, mask, outputs.command, cfg.trajectory_target)
+        imitation = planning_imitation_all_heads(outputs.plan_all, targets.ego_future, mask, outputs.command, cfg.trajectory_target,
+                                                 targets.plan_weight)
     else:
-        imitation = planning_imitation(plan, targets.ego_future, mask, cfg.trajectory_target)
+        imitation = planning_imitation(plan, targets.ego_future, mask, cfg.trajectory_target, targets.plan_weight)
     terms["plan_imitation"] = cfg.plan_imitation * imitation
     c = constraint_inputs(outputs, cfg)
     terms["plan_boundary"] = cfg.plan_boundary * ego_boundary_loss(plan, c["map_m"], c["map_prob"][..., BOUNDARY], mask, cfg.constraint_score_threshold, cfg.boundary_margin_m, cfg.boundary_crossing_rule)

@@ -41,7 +41,7 @@ def sparse_loss(outputs, targets: Targets, cfg: ModelConfig) -> dict[str, torch.
     for modes, scores in zip(outputs.plan_modes, outputs.plan_mode_scores):
         commanded = modes[rows, outputs.command]  # (B,Ke,T,2)
         best = closest_candidate(commanded, targets.ego_future, mask)
-        reg = reg + planning_imitation(commanded[rows, best], targets.ego_future, mask, lc.trajectory_target)
+        reg = reg + planning_imitation(commanded[rows, best], targets.ego_future, mask, lc.trajectory_target, targets.plan_weight)
         target = torch.zeros_like(scores)
         target[rows, outputs.command, best] = 1.0
         cls = cls + sigmoid_focal_sum(scores, target, lc.focal_alpha, lc.focal_gamma) / max(b, 1)
