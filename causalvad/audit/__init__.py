@@ -8,6 +8,7 @@ Read in this order:
                  ego velocity is zeroed; the model is reached only through ``model.sites``
   agent_use.py   does the planner attend to (and use) the true agents? attention share, removal
   mediation.py   which planning site (agents / map) carries the plan's response to an intervention
+  files.py       the file-only path: a planner known by its predictions files (``audit --predictions``)
   run.py         ``run_audit``: everything above on one world and one planner; AUDIT.json + .npz
   compare.py     ``compare_audits``: planners x seeds, mean +- std and paired-difference intervals
   figure.py      the audit figure (causal response error, spurious sensitivity, event score)

@@ -41,6 +41,8 @@ def format_audit(summary: dict) -> str:
     for kind in ("agents_swap", "agents_zero", "map_swap", "map_zero", "ego_velocity_zero"):
         if kind in rel:
             lines.append(f"  {kind:<20} {format_cell(rel[kind])}")
+    if "mediation" in summary:  # a file-only planner (audit.files): the reason it has none
+        lines.append(f"\nmediation: {summary['mediation'].get('skipped', summary['mediation'])}")
     return "\n".join(lines)
 
 

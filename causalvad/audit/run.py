@@ -15,6 +15,7 @@ AUDIT.json (written atomically, NaN written as null):
   format, planner {spec, kind, checkpoint_file, sha256, step, ...}, data, pairs_dir, limit, by, config,
   events {SPLIT: {num_frames, METRIC: {value, ci: [lo, hi], frames, replicates}, by: {KEY: {GROUP: {...}}}}},
   pairs {NAME: {kind, num_pairs, METRIC: {...}}}, reliance {split, KIND: {...}} or {split, skipped: reason},
+  mediation {skipped: reason} (a file-only planner: ``audit.files``; a model's mediation is `agent-use --pairs`),
   arrays (the sibling .npz with every per-frame / per-pair array, ``estimands.py``), arrays_sha256.
 """
 
@@ -31,6 +32,8 @@ from tqdm import tqdm
 from causalvad.atomic import atomic_path, atomic_write_text
 from causalvad.audit.estimands import metric_data, metric_ids
 from causalvad.audit.events import EventConfig, event_arrays
+from causalvad.audit.files import FILE_ONLY_REASON, FilePlanner
+from causalvad.audit.files import KIND as FILE_KIND
 from causalvad.audit.responses import MIN_EXPERT_RESPONSE_M, pair_arrays, response_ratio
 from causalvad.data.store import frame_count, list_splits, open_store
 from causalvad.engine.pair_mix import check_pairs_apart
@@ -129,6 +132,8 @@ def _reliance_block(planner, store, samples, cfg: AuditConfig, limit: int, progr
     arrays = {"reliance/token": np.array([s.token for s in samples], dtype=np.str_)}
     if planner.kind == "expert":
         return {}, {**notes, "skipped": "the expert does not read its inputs"}, None
+    if planner.kind == FILE_KIND:
+        return {}, {**notes, "skipped": FILE_ONLY_REASON}, None
     clean = None
     if planner.has_sites:
         try:
@@ -225,22 +230,35 @@ def summarize(arrays: dict, cfg: AuditConfig, by=()) -> dict:
     return out
 
 
-def run_audit(checkpoint: str, data_dir, pairs_dir=None, splits=None, by=(), limit: int = 0,
-              cfg: AuditConfig = AuditConfig(), device: str = "cpu", progress: bool = True) -> Audit:
-    """Score ``checkpoint`` (run folder, .pt, constant-velocity, ego-mlp, expert) on ``data_dir``."""
+def run_audit(checkpoint: str | None, data_dir, pairs_dir=None, splits=None, by=(), limit: int = 0,
+              cfg: AuditConfig = AuditConfig(), device: str = "cpu", progress: bool = True, predictions=None) -> Audit:
+    """Score ``checkpoint`` (run folder, .pt, constant-velocity, ego-mlp, expert) on ``data_dir``, or,
+    with ``predictions`` instead, the planner whose predictions files that folder holds (``audit.files``:
+    no reliance, no mediation; AUDIT.json says why)."""
     from causalvad.eval.planners import load_planner  # heavy: torch
 
+    if (checkpoint is None) == (predictions is None):
+        raise ValueError("give exactly one of --checkpoint (a run, or a baseline) and --predictions (a folder of predictions files)")
     if pairs_dir is not None and not Path(pairs_dir).is_dir():
         raise FileNotFoundError(f"--pairs {pairs_dir}: no such folder; expected the output of `causalvad interventions`")
-    planner = load_planner(checkpoint, data_dir, device=device, seed=cfg.seed)
+    if predictions is not None:
+        from causalvad.world.pairs_store import list_interventions  # heavy: scipy, shapely
+
+        planner = FilePlanner(predictions, pairs_dir)
+        names = [i.name for i in list_interventions(pairs_dir)] if pairs_dir is not None else []
+        planner.check_files(data_dir, audit_splits(data_dir, splits), names)
+    else:
+        planner = load_planner(checkpoint, data_dir, device=device, seed=cfg.seed)
     if pairs_dir is not None and planner.record.get("train_pairs"):
         # an interventional control is never scored on pairs that share its training pairs' seed or scenes
         check_pairs_apart(planner.record["train_pairs"]["pairs_dir"], pairs_dir)
     arrays, notes = collect_arrays(planner, data_dir, pairs_dir, splits, by, limit, cfg, progress)
-    summary = {"format": FORMAT, "planner": {"spec": str(checkpoint), "kind": planner.kind, **planner.record},
+    summary = {"format": FORMAT, "planner": {"spec": planner.spec, "kind": planner.kind, **planner.record},
                "data": str(data_dir), "pairs_dir": None if pairs_dir is None else str(pairs_dir), "limit": limit,
                "by": list(by), "config": asdict(cfg), **summarize(arrays, cfg, by)}
     summary["reliance"] = {**notes, **summary["reliance"]}
+    if planner.kind == FILE_KIND:
+        summary["mediation"] = {"skipped": FILE_ONLY_REASON}
     return Audit(summary, arrays)
 
 

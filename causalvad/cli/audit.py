@@ -22,7 +22,9 @@ AUDIT_DESCRIPTION = (
     "one (with --pairs), and reliance on the agent / map queries (through the model's planning sites) and on the "
     "ego velocity, each with its frame count and a bootstrap interval. A run is scored by its final last.pt, "
     "never a checkpoint selected on val (a legacy best.pt). Writes AUDIT.json and AUDIT.npz (the per-frame / per-pair arrays that "
-    "causalvad.audit.compare.compare_audits needs to compare planners across seeds)."
+    "causalvad.audit.compare.compare_audits needs to compare planners across seeds). With --predictions DIR instead "
+    "of --checkpoint, any planner is audited from its predictions files (docs/external_planners.md): events and pairs "
+    "as above, reliance and mediation reported as not available (they perturb the planner itself)."
 )
 
 
@@ -50,7 +52,12 @@ on each paper claim for ``--claims-of`` (default CausalVAD, when given); see ``e
 def register(sub) -> None:
     p = add_command(sub, "audit", _cmd_audit, torch=True, help="the causal audit: event metrics, paired interventions, reliance, with intervals",
                        description=AUDIT_DESCRIPTION)
-    p.add_argument("--checkpoint", required=True, help="run folder (its last.pt) or .pt file, or constant-velocity | ego-mlp | expert")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--checkpoint", help="run folder (its last.pt) or .pt file, or constant-velocity | ego-mlp | expert")
+    src.add_argument("--predictions", metavar="DIR",
+                     help="any planner by its predictions files: DIR/SPLIT.npz per audited split and DIR/pairs/NAME.npz per "
+                          "intervention (token + plan, as `causalvad predict` writes; docs/external_planners.md); "
+                          "reliance and mediation are then reported as not available")
     p.add_argument("--data", required=True, help="world store folder (val and the cf_* suites)")
     p.add_argument("--pairs", default=None, help="paired-intervention folder (pairs.json + one split per intervention)")
     p.add_argument("--splits", nargs="+", default=None, help="splits for the event metrics (default: val and every cf_* suite there)")
@@ -107,15 +114,16 @@ def _cmd_audit(args) -> int:
 
     if args.figure is not None and not str(args.figure).lower().endswith(".png"):
         raise ValueError(f"--figure {args.figure}: expected a file name ending in .png")
-    fit_named_baseline(args.checkpoint, args.data, args.seed)
+    if args.checkpoint is not None:
+        fit_named_baseline(args.checkpoint, args.data, args.seed)
     cfg = AuditConfig(decel_threshold=args.decel_threshold, accel_eps=args.accel_eps, bootstrap=args.bootstrap, seed=args.seed)
     audit = run_audit(args.checkpoint, args.data, pairs_dir=args.pairs, splits=args.splits, by=tuple(args.by),
-                      limit=args.limit, cfg=cfg, device=args.device, progress=not args.quiet)
+                      limit=args.limit, cfg=cfg, device=args.device, progress=not args.quiet, predictions=args.predictions)
     npz = save_audit(args.out, audit)
     print(format_audit(audit.summary))
     print(f"wrote {args.out} and {npz}")
     if args.figure:
-        name = _display_name(args.checkpoint)
+        name = _display_name(args.checkpoint if args.checkpoint is not None else args.predictions)
         comparison = compare_audits({name: [audit]}, reference=name, n_boot=args.bootstrap, seed=args.seed)
         print(f"wrote {audit_figure(comparison, args.figure)}")
     return 0

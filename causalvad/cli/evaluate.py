@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import sys
+from pathlib import Path
 
 from causalvad.atomic import atomic_write_text
 from causalvad.cli.common import add_command, count, fit_named_baseline
@@ -24,8 +25,13 @@ def register(sub) -> None:
                     help="run a trained planner over a split and write its predictions (.npz)")
     p.add_argument("--checkpoint", required=True, help="run folder (its final last.pt) or a .pt file (e.g. RUN/selected.pt)")
     p.add_argument("--data", required=True, help="store folder")
-    p.add_argument("--split", default="val", help="split to predict (default val)")
-    p.add_argument("--out", required=True, help="predictions .npz (arrays documented in the README)")
+    p.add_argument("--split", default="val", help="split to predict (default val; a pairs folder's split is an intervention)")
+    dest = p.add_mutually_exclusive_group(required=True)
+    dest.add_argument("--out", help="predictions .npz of --split (arrays documented in causalvad/engine/inference.py)")
+    dest.add_argument("--out-dir", metavar="DIR",
+                      help="the folder `causalvad audit --predictions DIR` reads: DIR/SPLIT.npz for val and every cf_* "
+                           "suite of --data, and DIR/pairs/NAME.npz for every intervention of --pairs")
+    p.add_argument("--pairs", default=None, help="with --out-dir: the paired-intervention folder whose splits to predict too")
     p.add_argument("--batch-size", type=count(1), default=8, help="samples per forward")
     p.add_argument("--limit", type=count(0), default=0, help="first N samples only (0 = all)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -75,14 +81,33 @@ def _cmd_predict(args) -> int:
     from causalvad.engine.checkpoint import check_scorable, describe_checkpoint  # heavy: torch
     from causalvad.engine.inference import load_trained, predict, save_predictions  # heavy: torch
 
+    if args.pairs is not None and args.out_dir is None:
+        raise ValueError("--pairs goes with --out-dir (one predictions file per intervention); with --out give "
+                         "--data PAIRS --split NAME to predict one intervention")
+    jobs = [(args.data, args.split, args.out)] if args.out is not None else _contract_jobs(args.data, args.pairs, args.out_dir)
     model, _, state = load_trained(args.checkpoint)
-    check_scorable(state, args.split, "predict")  # its predictions would be scored on the split it was chosen on
+    for _, split, _ in jobs:  # its predictions would be scored on the split it was chosen on
+        check_scorable(state, split, "predict")
     scored = describe_checkpoint(state)
     print(f"predicting with {scored['file']} ({scored['chosen']}, step {scored['step']})", file=sys.stderr)
-    preds = predict(model, open_store(args.data, args.split), batch_size=args.batch_size, limit=args.limit, progress=not args.quiet)
-    save_predictions(args.out, preds)
-    print(f"wrote {len(preds['token'])} predictions to {args.out}")
+    for data, split, out in jobs:
+        preds = predict(model, open_store(data, split), batch_size=args.batch_size, limit=args.limit, progress=not args.quiet)
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        save_predictions(out, preds)
+        print(f"wrote {len(preds['token'])} predictions to {out}")
     return 0
+
+
+def _contract_jobs(data, pairs, out_dir) -> list[tuple[str, str, Path]]:
+    """(store folder, split, predictions file) for every file `audit --predictions OUT_DIR` reads."""
+    from causalvad.audit.files import predictions_file  # heavy: torch
+    from causalvad.audit.run import audit_splits  # heavy: torch
+    from causalvad.world.pairs_store import list_interventions  # heavy: the world's simulator (scipy, shapely)
+
+    jobs = [(data, split, predictions_file(out_dir, split)) for split in audit_splits(data)]
+    if pairs is not None:
+        jobs += [(pairs, i.name, predictions_file(out_dir, i.name, pairs=True)) for i in list_interventions(pairs)]
+    return jobs
 
 
 def _cmd_evaluate(args) -> int:

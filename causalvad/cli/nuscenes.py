@@ -8,15 +8,24 @@ import json
 from causalvad.cli.common import add_command
 from causalvad.data.nuscenes_convert import convert_nuscenes
 from causalvad.data.nuscenes_export import export_nuscenes
+from causalvad.data.nuscenes_export_pairs import PAIRS_VERSION, export_pairs_nuscenes
 
 
 def register(sub) -> None:
     p = add_command(sub, "export-nuscenes", _cmd_export_nuscenes,
-                    help="write a store split as a nuScenes dataset the official devkit opens")
-    p.add_argument("--data", required=True, help="store folder")
-    p.add_argument("--split", default="val", help="split to export (default val)")
-    p.add_argument("--out", required=True, help="nuScenes dataroot to write")
-    p.add_argument("--version", default="v1.0-mini", help="nuScenes version name of the written tables (default v1.0-mini)")
+                    help="write a store split (or every split of a pairs folder) as a nuScenes dataset the official devkit opens",
+                    description="Write a store split (val, a cf_* suite, ...) as a nuScenes dataroot, or with --pairs every "
+                                "intervention of a pairs folder as OUT/NAME (each arm a one-frame scene). Each root holds "
+                                "causalvad_tokens.json, the nuScenes sample token -> store token map an external planner's "
+                                "predictions file needs (docs/external_planners.md).")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--data", help="store folder (its --split is exported)")
+    src.add_argument("--pairs", help="paired-intervention folder: every intervention is exported to OUT/NAME")
+    p.add_argument("--split", default="val", help="with --data: split to export (default val; a counterfactual suite: cf_jaywalk, ...)")
+    p.add_argument("--out", required=True, help="nuScenes dataroot to write (with --pairs: the folder of one root per intervention)")
+    p.add_argument("--version", default=None,
+                   help="nuScenes version name of the written tables (default v1.0-mini; with --pairs v1.0-trainval, "
+                        "whose scene names leave room for about 400 pairs per intervention)")
 
     p = add_command(sub, "convert-nuscenes", _cmd_convert_nuscenes,
                     help="build a store from a nuScenes dataroot with the nuscenes-devkit")
@@ -29,7 +38,11 @@ def register(sub) -> None:
 
 
 def _cmd_export_nuscenes(args) -> int:
-    print(json.dumps(export_nuscenes(args.data, args.split, args.out, version=args.version), indent=1))
+    if args.pairs is not None:
+        result = export_pairs_nuscenes(args.pairs, args.out, version=args.version or PAIRS_VERSION)
+    else:
+        result = export_nuscenes(args.data, args.split, args.out, version=args.version or "v1.0-mini")
+    print(json.dumps(result, indent=1))
     return 0
 
 

@@ -10,6 +10,8 @@
   maps/<token>.png        a 2x2 semantic-prior placeholder (NuScenes() opens it; VAD never reads it)
   maps/expansion/boston-seaport.json   the vector map (nodes, lines, polygons, layer records)
   can_bus/scene-XXXX_pose.json         one CAN pose message per key frame
+  causalvad_tokens.json   {format, split, version, samples: {nuScenes sample token: the store's token}}:
+                          how a planner that predicts on the export names its frames to the audit
 
 Choices (fields of ExportConfig):
 - Scene names are real nuScenes names so the devkit's predefined splits and the CAN bus API
@@ -61,6 +63,10 @@ from causalvad.data.nuscenes_layout import (
 from causalvad.data.sample import DrivingSample
 from causalvad.data.store import open_store
 from causalvad.geometry import CAMERAS, FUTURE_STEPS
+
+
+TOKEN_MAP = "causalvad_tokens.json"
+TOKEN_MAP_FORMAT = "causalvad-nuscenes-tokens/1"
 
 
 @dataclass
@@ -139,6 +145,9 @@ def export_samples(samples: Sequence[DrivingSample], out_root, version: str = "v
     for table, records in tables.items():
         atomic_write_text(out_root / version / f"{table}.json", json.dumps(records))
     atomic_write_text(out_root / version / "splits.json", json.dumps({"export": list(names)}))
+    tokens = {make_token("sample", name, i): f.token for name, frames in zip(names, scenes) for i, f in enumerate(frames)}
+    atomic_write_text(out_root / TOKEN_MAP, json.dumps({"format": TOKEN_MAP_FORMAT, "split": split, "version": version,
+                                                        "samples": tokens}, indent=1, sort_keys=True))
     counts["scene_names"] = list(names)
     counts["root"] = str(out_root)
     counts["version"] = version
