@@ -61,6 +61,17 @@ def register(sub) -> None:
     p.add_argument("--out", required=True, help="DRIVE.json")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
+    p = add_command(sub, "score-rollout", _cmd_score_rollout, torch=True,
+                    help="score a rollout an outside planner drove in the registered env -> DRIVE.json (DS, PDMS, infractions)",
+                    description="Replay a rollout file (the route indices, every plan passed to env.step, and the plans for "
+                                "each route's PDMS key frames; sim/rollout.py, docs/external_planners.md) in the world of --data "
+                                "and write the DRIVE.json `causalvad drive` would: `drive-compare` pairs it with any planner's "
+                                "run on the same routes and settings.")
+    p.add_argument("--data", required=True, help="world store folder (its recorded world config: the world the env drove)")
+    p.add_argument("--rollout", required=True, help="rollout .npz written by the outside planner's loop")
+    p.add_argument("--name", default="external", help="the planner's name in DRIVE.json (default external)")
+    p.add_argument("--out", required=True, help="DRIVE.json")
+
     p = add_command(sub, "drive-compare", _cmd_drive_compare, help="compare planners' closed-loop runs on the same routes: intervals of the difference",
                        description=compare.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--planner", action="append", required=True, metavar="NAME=DRIVE.json[,DRIVE.json...]",
@@ -116,6 +127,20 @@ def _cmd_drive(args) -> int:
     write_drive_json(args.out, result)
     print("\n".join(summary))
     print(f"wrote {args.out}" + (f" and {videos} video(s) in {video_dir}" if video_dir else ""))
+    return 0
+
+
+def _cmd_score_rollout(args) -> int:
+    from causalvad.sim.drive import format_drive, write_drive_json  # heavy: scipy, shapely
+    from causalvad.sim.rollout import load_rollout, score_rollout  # heavy: torch, scipy, shapely
+    from causalvad.world.pairs_store import read_world_config  # heavy: scipy, shapely
+
+    if not str(args.out).endswith(".json"):
+        raise ValueError(f"--out {args.out}: expected a file name ending in .json")
+    result = score_rollout(read_world_config(args.data), load_rollout(args.rollout), name=args.name)
+    write_drive_json(args.out, result)
+    print(format_drive(result))
+    print(f"wrote {args.out}")
     return 0
 
 

@@ -127,16 +127,24 @@ def run_drive(world, split: str, planner_spec, data_dir=None, routes: int = 10, 
         done = drive_many(world, split, planner, makers, on_done=on_done, progress=bar, **options)
     if bar is not None:
         bar.close()
+    return drive_result(name, record, split, reactive, perturb, replan_hz, world.seed, pdms_every_s, planner_batch,
+                        rules, prules, done, videos)
+
+
+def drive_result(name: str, record: dict, split: str, reactive: bool, perturb, replan_hz: float, world_seed: int,
+                 pdms_every_s: float, planner_batch, rules, prules, done: list, videos: dict | None = None) -> dict:
+    """DRIVE.json from the driven routes ``done`` ([(route record, PDMS frame records)] in route
+    order): the one writer of `causalvad drive` and of an externally driven rollout (``sim.rollout``)."""
     records, all_frames = [], []
     for position, (rec, frames) in enumerate(done):
-        if position in videos:
+        if videos and position in videos:
             rec["video"] = videos[position]
         rec["pdms"] = aggregate_pdms(frames)
         all_frames += frames
         records.append(rec)
     return round_floats({
         "planner": name, "planner_record": record, "split": split, "reactive": bool(reactive),
-        "perturb": perturb, "replan_hz": replan_hz, "world_seed": world.seed, "pdms_every_s": pdms_every_s,
+        "perturb": perturb, "replan_hz": replan_hz, "world_seed": world_seed, "pdms_every_s": pdms_every_s,
         "planner_batch": planner_batch, "profile": profile_record(rules, prules),
         "routes": records, "driving": aggregate(records, ABILITIES, rules), "pdms": aggregate_pdms(all_frames),
     })

@@ -2,6 +2,7 @@
 
     env = DrivingEnv(world_cfg, split="val")                  # a WorldConfig, or a world preset name
     env = gymnasium.make("causalvad.sim.env:causalvad/DrivingWorld-v0", world="nano", split="val")   # the same, registered
+    env = gymnasium.make("causalvad.sim.env:causalvad/DrivingWorld-v0", data="WORLD")  # the world a store was made with
     obs, info = env.reset(seed=0, options={"route": 3})       # route 3 of the split
     obs, reward, terminated, truncated, info = env.step(plan)  # plan (6,2) ego frame, m
 
@@ -28,6 +29,9 @@ Observation space (a gymnasium ``Dict`` of what a planner reads, float64 unless 
 Action space: Box(-PLAN_LIMIT, PLAN_LIMIT, (6,2), float32).
 Reward: the progress (m) made along the route on the road during the step (a plain, documented
   signal; the metrics are ``sim.driving_score`` and ``sim.pdms``, not the return).
+Scoring a rollout driven from outside (docs/external_planners.md): record the route indices and
+  the plans, answer the route's PDMS key frames (``env.unwrapped.pdms_observations()``) too, and
+  ``sim.rollout.score_rollout`` (`causalvad score-rollout`) replays them into a DRIVE.json.
 Termination: goal reached, route deviation, blocking or the route clock (``info["end"]``, the
   route's ``DrivingRules``: ``sim.profile``); truncation at the route's ``limit_step``: the
   legacy time limit (``time_limit``, ``routes.TIME_SLACK_S`` past the expert's arrival) or,
@@ -44,12 +48,14 @@ from causalvad.geometry import FUTURE_STEPS, HISTORY_STEPS
 from causalvad.sim.controller import EgoState, PlanTracker, bicycle_step, check_plan
 from causalvad.sim.infractions import InfractionMonitor
 from causalvad.sim.observe import render_observation
+from causalvad.sim.pdms_frames import frame_observations
 from causalvad.sim.profile import driving_rules
 from causalvad.sim.reactive import ReactiveAgents
 from causalvad.sim.roadmap import RoadGeometry
 from causalvad.sim.routes import Route, draw_route
 from causalvad.world.config import WorldConfig, check_split, world_preset
 from causalvad.world.expert import EgoTrack
+from causalvad.world.pairs_store import read_world_config
 
 PLAN_LIMIT = 100.0  # m: a 3 s plan at 33 m/s
 OBS_LIMIT = 1e6  # finite bounds of the float arrays (global metres, m/s, raster units all lie far inside)
@@ -61,8 +67,10 @@ class DrivingEnv(gym.Env):
     metadata = {"render_modes": []}
 
     def __init__(self, world: WorldConfig | str = "nano", split: str = "val", reactive: bool = False, replan_hz: float = 2.0,
-                 duration_s=None, rules=None):
+                 duration_s=None, rules=None, data=None):
         super().__init__()
+        if data is not None:  # the world a store was generated with (its recorded config), e.g. for drive-compare
+            world = read_world_config(data)
         world = world_preset(world) if isinstance(world, str) else world
         world.validate()
         self.world = world
@@ -116,6 +124,15 @@ class DrivingEnv(gym.Env):
         self._start(route)
         sample = self._render()
         return self.observation_of(sample), self._info(sample, [])
+
+    def pdms_observations(self, every_s: float = 2.0) -> list[tuple[int, dict]]:
+        """[(sim step, observation)] of the current route's PDMS key frames: every ``every_s`` s of
+        the *log* from the hand-over (the ego is the expert there), as `causalvad drive` scores them.
+        A planner driven from outside answers each with a plan of that observation's ego frame
+        (a rollout file's ``pdms_plan``, ``sim.rollout``); the closed loop does not depend on them."""
+        if self.route is None:
+            raise RuntimeError("DrivingEnv.pdms_observations before reset")
+        return [(int(k), self.observation_of(s)) for k, s in frame_observations(self.route, self.world, every_s)]
 
     def _start(self, route: Route) -> None:
         self.route = route
