@@ -21,9 +21,9 @@ import gymnasium
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from idm_planner import IDMPlanner  # noqa: E402  (beside this file, not a package)
+from idm_planner import IDMPlanner  # beside this file, not a package
 
-from causalvad.data.store import open_store  # noqa: E402  (the documented store reader)
+from causalvad.data.store import open_store  # the documented store reader
 
 ENV_ID = "causalvad.sim.env:causalvad/DrivingWorld-v0"
 PDMS_EVERY_S = 2.0
@@ -73,7 +73,7 @@ def drive(planner, world: Path, routes: int, out: Path, duration_s: float | None
             action = planner(obs).astype(np.float32)  # the action space's dtype; the file keeps exactly what was sent
             plans.append(action)
             plan_route.append(position)
-            obs, reward, terminated, truncated, info = env.step(action)
+            obs, _, terminated, truncated, _ = env.step(action)
             if terminated or truncated:
                 break
     rollout = out / "ROLLOUT.npz"

@@ -111,3 +111,27 @@ def test_predictions_and_checkpoint_are_one_or_the_other(world_pairs, tmp_path, 
     assert main(["audit", "--predictions", str(tmp_path / "none"), "--data", str(world), "--out", str(tmp_path / "a.json"),
                  "--quiet"]) == 1
     assert "no such folder" in capsys.readouterr().err
+
+
+def test_predict_out_dir_writes_the_contract_and_its_audit_is_the_runs(world_pairs, tmp_path):
+    """`predict --out-dir DIR --pairs P` writes every file the audit reads; auditing DIR gives the
+    run's own audit (events and pairs), less what needs the model itself."""
+    world, pairs = world_pairs
+    run = tmp_path / "run"
+    assert main(["train", "--data", str(world), "--out", str(run), "--preset", "smoke", "--quiet", "train.batch_size=2",
+                 "train.threads=1", "--max-steps", "1"]) == 0
+    pred = tmp_path / "pred"
+    assert main(["predict", "--checkpoint", str(run), "--data", str(world), "--pairs", str(pairs), "--out-dir", str(pred),
+                 "--quiet"]) == 0
+    assert sorted(str(p.relative_to(pred)) for p in pred.rglob("*.npz")) == ["pairs/crosswalk_paint.npz",
+                                                                              "pairs/lead_braking.npz", "val.npz"]
+    files = _audit(tmp_path, pred, world, pairs)
+    out = tmp_path / "run.json"
+    assert main(["audit", "--checkpoint", str(run), "--data", str(world), "--pairs", str(pairs), "--out", str(out),
+                 "--bootstrap", "50", "--quiet"]) == 0
+    model = load_audit(out)
+    for key in ("events/val/l2", "pairs/lead_braking/response_error", "pairs/crosswalk_paint/plan_response"):
+        np.testing.assert_allclose(files.arrays[key], model.arrays[key], atol=1e-5)
+    assert "agents_swap" in model.summary["reliance"] and "agents_swap" not in files.summary["reliance"]
+    assert main(["predict", "--checkpoint", str(run), "--data", str(world), "--pairs", str(pairs),
+                 "--out", str(tmp_path / "p.npz"), "--quiet"]) == 1  # --pairs goes with --out-dir
