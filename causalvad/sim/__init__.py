@@ -16,6 +16,7 @@
   vector.py        batched rollouts: routes in flight, one planner call per step (and PDMS alone)
   workers.py       routes sharded over worker processes
   drive.py         `causalvad drive` -> DRIVE.json
+  rollout.py       a rollout an outside planner drove in the env, replayed and scored -> DRIVE.json
   inertia.py       the inertia test (start behind a lead that drives off; false starts its control)
   compare.py       `causalvad drive-compare`: planners on the same routes, paired route-bootstrap intervals
   video.py         rollout GIF / MP4 through matplotlib's animation writers
