@@ -64,7 +64,7 @@ def drive(planner, world: Path, routes: int, out: Path, duration_s: float | None
     env = gymnasium.make(ENV_ID, data=str(world), split="val", duration_s=duration_s)
     plans, plan_route, pdms_plans, pdms_route, pdms_step = [], [], [], [], []
     for position in range(routes):
-        obs, info = env.reset(options={"route": position})
+        obs, _ = env.reset(options={"route": position})
         for step, frame in env.unwrapped.pdms_observations(PDMS_EVERY_S):  # NAVSIM-style key frames, open loop
             pdms_plans.append(planner(frame))
             pdms_route.append(position)
