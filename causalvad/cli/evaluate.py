@@ -84,6 +84,9 @@ def _cmd_predict(args) -> int:
     if args.pairs is not None and args.out_dir is None:
         raise ValueError("--pairs goes with --out-dir (one predictions file per intervention); with --out give "
                          "--data PAIRS --split NAME to predict one intervention")
+    if args.out_dir is not None and args.limit:
+        raise ValueError(f"--limit {args.limit} with --out-dir: the audit reads files that cover every frame of each split "
+                         "(its own --limit reads the first N of them); leave --limit out")
     jobs = [(args.data, args.split, args.out)] if args.out is not None else _contract_jobs(args.data, args.pairs, args.out_dir)
     model, _, state = load_trained(args.checkpoint)
     for _, split, _ in jobs:  # its predictions would be scored on the split it was chosen on

@@ -135,3 +135,5 @@ def test_predict_out_dir_writes_the_contract_and_its_audit_is_the_runs(world_pai
     assert "agents_swap" in model.summary["reliance"] and "agents_swap" not in files.summary["reliance"]
     assert main(["predict", "--checkpoint", str(run), "--data", str(world), "--pairs", str(pairs),
                  "--out", str(tmp_path / "p.npz"), "--quiet"]) == 1  # --pairs goes with --out-dir
+    assert main(["predict", "--checkpoint", str(run), "--data", str(world), "--out-dir", str(tmp_path / "p"),
+                 "--limit", "2", "--quiet"]) == 1  # the audit would refuse the partial files
