@@ -9,7 +9,8 @@ For every metric (``estimands.metric_ids``) and every planner that has it:
                  planner's seeds independently (``estimate.difference_interval``).
 Frames are the ones every compared audit scored (with the same ``--limit`` that is all of them);
 ``frames`` says how many entered. A planner lacking a metric (the expert has no reliance) is left
-out of that metric, and a reference lacking it leaves ``diff`` None.
+out of that metric, and a reference lacking it leaves ``diff`` None. Every audit must come from one
+world and one pairs set (their recorded fingerprints), so a token or pair_id names one frame or pair.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from pathlib import Path
 
 from causalvad.audit.estimands import align_keys, metric_data, metric_ids, stack_seeds
 from causalvad.audit.run import Audit, load_audit
+from causalvad.data.fingerprint import PAIRS_FIELD, check_same_records, record_of
 from causalvad.eval.bootstrap import DEFAULT_CONFIDENCE, DEFAULT_REPLICATES, difference_interval, interval
 
 
@@ -25,16 +27,31 @@ def _as_audit(item):
     return item if isinstance(item, Audit) else load_audit(Path(item))
 
 
+def check_audits_comparable(summaries: dict, allow_mismatch: bool = False) -> dict:
+    """Every audit (``{file or label: AUDIT.json summary}``) was scored on one world, and every
+    audit with pairs on one pairs set: a frame token or pair_id means the same frame or pair in
+    all of them. Returns {"world": check, "pairs": check} (``data/fingerprint.check_same_records``)."""
+    records = {label: record_of(s) for label, s in summaries.items()}
+    pair_records = {label: s if s.get(PAIRS_FIELD) else None for label, s in summaries.items() if s.get("pairs_dir") is not None}
+    return {"world": check_same_records(records, "world", allow_mismatch=allow_mismatch),
+            "pairs": check_same_records(pair_records, "pairs set", field=PAIRS_FIELD, allow_mismatch=allow_mismatch)}
+
+
 def compare_audits(audits_by_planner: dict, reference: str, metrics: list[str] | None = None,
-                   n_boot: int = DEFAULT_REPLICATES, seed: int = 0, confidence: float = DEFAULT_CONFIDENCE) -> dict:
+                   n_boot: int = DEFAULT_REPLICATES, seed: int = 0, confidence: float = DEFAULT_CONFIDENCE,
+                   allow_mismatch: bool = False) -> dict:
     """``audits_by_planner``: {planner name: [Audit or AUDIT.json path, one per seed]}.
 
     Returns {'reference', 'planners': [names], 'seeds': {name: S}, 'confidence', 'replicates',
     'metrics': {metric_id: {planner: {'mean', 'std', 'seeds', 'ci': [lo, hi], 'frames',
-    'diff': {'value', 'ci', 'replicates'} | None}}}}."""
+    'diff': {'value', 'ci', 'replicates'} | None}}}, 'checks': {'world', 'pairs'}}. Audits of
+    different worlds or pairs sets are an error (``check_audits_comparable``) unless ``allow_mismatch``."""
     if reference not in audits_by_planner:
         raise KeyError(f"compare_audits: reference {reference!r} is not among the planners {sorted(audits_by_planner)}")
     audits = {name: [_as_audit(a) for a in items] for name, items in audits_by_planner.items()}
+    labels = {(str(item) if not isinstance(item, Audit) else f"the audit of {name} seed {i}"): audit.summary
+              for name, items in audits_by_planner.items() for i, (item, audit) in enumerate(zip(items, audits[name]))}
+    checks = check_audits_comparable(labels, allow_mismatch=allow_mismatch)
     for name, items in audits.items():
         if not items:
             raise ValueError(f"compare_audits: planner {name!r} has no audits")
@@ -59,7 +76,7 @@ def compare_audits(audits_by_planner: dict, reference: str, metrics: list[str] |
                       "frames": by_planner[n][0].frames(), "diff": diff}
         table[mid] = row
     return {"reference": reference, "planners": list(audits), "seeds": {n: len(v) for n, v in audits.items()},
-            "confidence": confidence, "replicates": n_boot, "metrics": table}
+            "confidence": confidence, "replicates": n_boot, "metrics": table, "checks": checks}
 
 
 def fmt_number(x, digits: int = 3) -> str:

@@ -11,8 +11,9 @@ What is scored:
 Every number carries its frame / pair count and a bootstrap interval over frames / pairs
 (``eval/bootstrap.py``).
 
-AUDIT.json (written atomically, NaN written as null):
+AUDIT.json (written atomically, strict JSON: NaN written as null with a reason beside it):
   format, planner {spec, kind, checkpoint_file, sha256, step, ...}, data, pairs_dir, limit, by, config,
+  world_fingerprint, world_splits (of data), pairs_check, pairs_fingerprint (``world/pairs_world.py``),
   events {SPLIT: {num_frames, METRIC: {value, ci: [lo, hi], frames, replicates}, by: {KEY: {GROUP: {...}}}}},
   pairs {NAME: {kind, num_pairs, METRIC: {...}}}, reliance {split, KIND: {...}} or {split, skipped: reason},
   arrays (the sibling .npz with every per-frame / per-pair array, ``estimands.py``), arrays_sha256.
@@ -20,24 +21,23 @@ AUDIT.json (written atomically, NaN written as null):
 
 from __future__ import annotations
 
-import json
-import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
-from causalvad.atomic import atomic_path, atomic_write_text
+from causalvad.atomic import atomic_path
 from causalvad.audit.estimands import metric_data, metric_ids
 from causalvad.audit.events import EventConfig, event_arrays
 from causalvad.audit.responses import MIN_EXPERT_RESPONSE_M, pair_arrays, response_ratio
+from causalvad.data.fingerprint import world_record
 from causalvad.data.store import frame_count, list_splits, open_store
 from causalvad.engine.pair_mix import check_pairs_apart
 from causalvad.eval.bootstrap import DEFAULT_CONFIDENCE, DEFAULT_REPLICATES, interval
 from causalvad.eval.grouping import group_indices
 from causalvad.hashing import sha256_of_file
-from causalvad.jsonfile import read_json
+from causalvad.jsonfile import read_json, write_json
 
 FORMAT = "causalvad-audit/1"
 DEFAULT_SPLITS = ("val", "cf_empty_intersection", "cf_midblock_brake", "cf_jaywalk", "cf_cones_alone", "cf_cut_in")
@@ -232,6 +232,11 @@ def run_audit(checkpoint: str, data_dir, pairs_dir=None, splits=None, by=(), lim
 
     if pairs_dir is not None and not Path(pairs_dir).is_dir():
         raise FileNotFoundError(f"--pairs {pairs_dir}: no such folder; expected the output of `causalvad interventions`")
+    world = {**world_record(data_dir), "pairs_check": None}
+    if pairs_dir is not None:
+        from causalvad.world.pairs_world import check_pairs_world, pairs_record  # heavy: scipy, shapely
+
+        world.update(pairs_check=check_pairs_world(pairs_dir, data_dir), **pairs_record(pairs_dir))
     planner = load_planner(checkpoint, data_dir, device=device, seed=cfg.seed)
     if pairs_dir is not None and planner.record.get("train_pairs"):
         # an interventional control is never scored on pairs that share its training pairs' seed or scenes
@@ -239,22 +244,12 @@ def run_audit(checkpoint: str, data_dir, pairs_dir=None, splits=None, by=(), lim
     arrays, notes = collect_arrays(planner, data_dir, pairs_dir, splits, by, limit, cfg, progress)
     summary = {"format": FORMAT, "planner": {"spec": str(checkpoint), "kind": planner.kind, **planner.record},
                "data": str(data_dir), "pairs_dir": None if pairs_dir is None else str(pairs_dir), "limit": limit,
-               "by": list(by), "config": asdict(cfg), **summarize(arrays, cfg, by)}
+               "by": list(by), "config": asdict(cfg), **world, **summarize(arrays, cfg, by)}
     summary["reliance"] = {**notes, **summary["reliance"]}
     return Audit(summary, arrays)
 
 
 # ---- files ---------------------------------------------------------------------------------
-
-
-def _json_safe(x):
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, dict):
-        return {k: _json_safe(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_json_safe(v) for v in x]
-    return x
 
 
 def save_audit(path, audit: Audit) -> Path:
@@ -264,7 +259,7 @@ def save_audit(path, audit: Audit) -> Path:
     with atomic_path(npz, suffix=".npz") as tmp:
         np.savez_compressed(tmp, **audit.arrays)
     summary = {**audit.summary, "arrays": npz.name, "arrays_sha256": sha256_of_file(npz)}
-    atomic_write_text(path, json.dumps(_json_safe(summary), indent=1))
+    write_json(path, summary, indent=1)
     audit.summary = summary
     return npz
 

@@ -4,17 +4,17 @@ and several planners' audits compared across seeds."""
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
-from causalvad.atomic import atomic_write_text
 from causalvad.audit.compare import compare_audits, format_comparison
 from causalvad.audit.format import format_agent_use, format_audit, format_mediation, format_probe
 from causalvad.audit.mediation import site_mediation, summarize_mediation
 from causalvad.audit.run import AuditConfig, run_audit, save_audit
 from causalvad.cli.common import add_command, count, fit_named_baseline, parse_planners
+from causalvad.data.fingerprint import world_record
 from causalvad.data.store import open_store
 from causalvad.eval.verdicts import claim_verdicts, testbed_bites, verdict_lines
+from causalvad.jsonfile import write_json
 
 AUDIT_DESCRIPTION = (
     "The causal audit of one planner: brake recall / false-brake rate / balanced event score / key-frame L2 on val "
@@ -94,6 +94,8 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="bootstrap seed")
     p.add_argument("--out", default=None, help="COMPARISON.json")
     p.add_argument("--figure", default=None, help="COMPARISON.png (bars per cause with intervals)")
+    p.add_argument("--allow-mismatch", action="store_true",
+                   help="compare audits made on different worlds or pairs sets (default: refused; recorded in checks)")
 
 
 def _display_name(spec: str) -> str:
@@ -156,6 +158,11 @@ def _cmd_agent_use(args) -> int:
         raise ValueError(f"--checkpoint {args.checkpoint} is a baseline: it has no planning sites or attention to "
                          "diagnose; agent-use reads a trained run (a run folder or .pt file)")
     kinds = _intervention_kinds(args.pairs, args.interventions)
+    world = world_record(args.data)
+    if args.pairs is not None:
+        from causalvad.world.pairs_world import check_pairs_world  # heavy: the world's simulator (scipy, shapely)
+
+        world["pairs_check"] = check_pairs_world(args.pairs, args.data)  # before any work: the pairs come from --data
     checkpoint = Path(args.checkpoint)
     checkpoint = checkpoint / "last.pt" if checkpoint.is_dir() else checkpoint
     model, _, _ = load_trained(checkpoint, device=args.device)
@@ -164,7 +171,7 @@ def _cmd_agent_use(args) -> int:
         arrays = agent_use(model, open_store(args.data, split), limit=args.limit, max_dist_m=args.max_dist, progress=not args.quiet)
         summaries[split] = summarize_agent_use(arrays, seed=args.seed)
     print(format_agent_use(str(checkpoint), summaries))
-    result = {"checkpoint": str(checkpoint), "splits": summaries}
+    result = {"checkpoint": str(checkpoint), **world, "splits": summaries}
     if args.probe_frames:
         from causalvad.audit.agent_probe import agent_probe  # heavy: torch
 
@@ -177,7 +184,7 @@ def _cmd_agent_use(args) -> int:
         result["intervention_kinds"] = kinds
         print(format_mediation(str(checkpoint), result["mediation"], kinds))
     if args.out:
-        atomic_write_text(args.out, json.dumps(result, indent=1))
+        write_json(args.out, result, indent=1)
         print(f"wrote {args.out}")
     return 0
 
@@ -188,7 +195,8 @@ def _cmd_compare(args) -> int:
         raise ValueError(f"--reference {args.reference!r} is not among the planners ({', '.join(planners)})")
     if args.control is not None and args.control not in planners:
         raise ValueError(f"--control {args.control!r} is not among the planners ({', '.join(planners)})")
-    comparison = compare_audits(planners, reference=args.reference, n_boot=args.bootstrap, seed=args.seed)
+    comparison = compare_audits(planners, reference=args.reference, n_boot=args.bootstrap, seed=args.seed,
+                                allow_mismatch=args.allow_mismatch)
     result = {"comparison": comparison}
     print(format_comparison(comparison))
     if args.control is not None:
@@ -203,7 +211,7 @@ def _cmd_compare(args) -> int:
         result["verdicts"] = claim_verdicts(comparison, planner=args.claims_of)
         print("\n" + "\n".join(verdict_lines(result["verdicts"])))
     if args.out:
-        atomic_write_text(args.out, json.dumps(result, indent=1))
+        write_json(args.out, result, indent=1)
         print(f"wrote {args.out}")
     if args.figure:
         from causalvad.audit.figure import audit_figure  # heavy: matplotlib

@@ -4,12 +4,12 @@ highway-env with --sim) -> DRIVE.json, and planners compared on the same routes.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
-from causalvad.atomic import atomic_write_text
 from causalvad.cli.common import add_command, count, fit_named_baseline, non_negative, parse_planners
+from causalvad.data.fingerprint import world_record
 from causalvad.eval.verdicts import claim_verdicts, closed_loop_claims, verdict_lines
+from causalvad.jsonfile import write_json
 from causalvad.sim import compare
 from causalvad.sim.compare import as_comparison, compare_drives, format_drive_comparison
 
@@ -72,6 +72,8 @@ def register(sub) -> None:
     p.add_argument("--bootstrap", type=count(1), default=2000, help="bootstrap replicates")
     p.add_argument("--seed", type=int, default=0, help="bootstrap seed")
     p.add_argument("--out", default=None, help="DRIVE_COMPARISON.json")
+    p.add_argument("--allow-mismatch", action="store_true",
+                   help="compare runs driven on different worlds (default: refused; recorded in world_check)")
 
 
 def _cmd_drive(args) -> int:
@@ -113,6 +115,7 @@ def _cmd_drive(args) -> int:
                                             reactive=args.reactive, seed=args.seed, batch=args.batch,
                                             planner_batch=args.planner_batch)
         summary, videos = [format_drive(result)], args.video
+    result.update(world_record(args.data))  # the world store driven on, for drive-compare to check
     write_drive_json(args.out, result)
     print("\n".join(summary))
     print(f"wrote {args.out}" + (f" and {videos} video(s) in {video_dir}" if video_dir else ""))
@@ -121,7 +124,8 @@ def _cmd_drive(args) -> int:
 
 def _cmd_drive_compare(args) -> int:
     planners = parse_planners(args.planner, kind="DRIVE", writer="causalvad drive --out")
-    result = compare_drives(planners, reference=args.reference, n_boot=args.bootstrap, seed=args.seed)
+    result = compare_drives(planners, reference=args.reference, n_boot=args.bootstrap, seed=args.seed,
+                            allow_mismatch=args.allow_mismatch)
     print(format_drive_comparison(result))
     if args.claims_of in planners and args.claims_of != args.reference:
         judged = (args.claims_of, args.reference)
@@ -132,6 +136,6 @@ def _cmd_drive_compare(args) -> int:
             result["verdicts"] = claim_verdicts(as_comparison(result), planner=args.claims_of, claims=claims)
             print("\n" + "\n".join(verdict_lines(result["verdicts"])))
     if args.out:
-        atomic_write_text(args.out, json.dumps(result, indent=1))
+        write_json(args.out, result, indent=1)
         print(f"wrote {args.out}")
     return 0

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-import json
 import sys
 
 from causalvad.atomic import atomic_write_text
 from causalvad.cli.common import add_command, count, fit_named_baseline
+from causalvad.data.fingerprint import world_record
 from causalvad.data.store import open_store
+from causalvad.jsonfile import dumps
 
 
 def register(sub) -> None:
@@ -79,8 +80,9 @@ def _cmd_predict(args) -> int:
     check_scorable(state, args.split, "predict")  # its predictions would be scored on the split it was chosen on
     scored = describe_checkpoint(state)
     print(f"predicting with {scored['file']} ({scored['chosen']}, step {scored['step']})", file=sys.stderr)
-    preds = predict(model, open_store(args.data, args.split), batch_size=args.batch_size, limit=args.limit, progress=not args.quiet)
-    save_predictions(args.out, preds)
+    store = open_store(args.data, args.split)
+    preds = predict(model, store, batch_size=args.batch_size, limit=args.limit, progress=not args.quiet)
+    save_predictions(args.out, preds, world=world_record(args.data))
     print(f"wrote {len(preds['token'])} predictions to {args.out}")
     return 0
 
@@ -93,7 +95,7 @@ def _cmd_evaluate(args) -> int:
                       protocol=args.protocol, collision=args.collision, perturb=args.perturb,
                       context_noise=args.context_noise, limit=args.limit, progress=not args.quiet, seed=args.seed,
                       group_by=tuple(args.by), allow_partial=args.allow_partial)
-    text = json.dumps(result, indent=1)
+    text = dumps(result, indent=1)
     if args.out:
         atomic_write_text(args.out, text)
     planning = result["planning"]

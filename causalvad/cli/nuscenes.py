@@ -3,11 +3,11 @@ dataroot as a store (both through the official nuscenes-devkit, the [nuscenes] e
 
 from __future__ import annotations
 
-import json
 
 from causalvad.cli.common import add_command
 from causalvad.data.nuscenes_convert import convert_nuscenes
 from causalvad.data.nuscenes_export import export_nuscenes
+from causalvad.jsonfile import dumps
 
 
 def register(sub) -> None:
@@ -29,10 +29,10 @@ def register(sub) -> None:
 
 
 def _cmd_export_nuscenes(args) -> int:
-    print(json.dumps(export_nuscenes(args.data, args.split, args.out, version=args.version), indent=1))
+    print(dumps(export_nuscenes(args.data, args.split, args.out, version=args.version), indent=1))
     return 0
 
 
 def _cmd_convert_nuscenes(args) -> int:
-    print(json.dumps(convert_nuscenes(args.dataroot, args.version, args.out, split=args.split, images=args.images), indent=1))
+    print(dumps(convert_nuscenes(args.dataroot, args.version, args.out, split=args.split, images=args.images), indent=1))
     return 0

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from causalvad.cli.common import OVERRIDES_HELP, add_command, count, presets_help
 from causalvad.config import apply_overrides
 from causalvad.engine.run_config import load_run_config, run_preset
+from causalvad.jsonfile import dumps
 
 
 def register(sub) -> None:
@@ -82,7 +82,7 @@ def _cmd_train(args) -> int:
     if dictionary is None and cfg.scis.mode != "none" and (Path(args.out) / "last.pt").exists():
         dictionary = _recorded_dictionary(args.out)
     summary = train(cfg, args.data, args.out, resume=args.resume, dictionary_path=dictionary, progress=not args.quiet)
-    print(json.dumps(summary, indent=1))
+    print(dumps(summary, indent=1))
     return 0
 
 
@@ -115,5 +115,5 @@ def _cmd_profile(args) -> int:
     if args.repeats < 1:
         raise ValueError(f"--repeats is {args.repeats}; expected a positive integer")
     result = profile(run_preset(args.preset, args.overrides), repeats=args.repeats, device=args.device, amp=args.amp)
-    print(json.dumps(result, indent=1) if args.json else format_profile(result))
+    print(dumps(result, indent=1) if args.json else format_profile(result))
     return 0

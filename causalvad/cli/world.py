@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import json
 
 from causalvad.cli.common import add_command
 from causalvad.config import apply_overrides
 from causalvad.data.store import open_store
+from causalvad.jsonfile import dumps
 from causalvad.world.config import world_preset
 from causalvad.world.generate import generate_world
 from causalvad.world.stats import compare_world_stats, format_world_stats, format_world_stats_compare, world_stats
@@ -70,17 +70,17 @@ def _cmd_generate(args) -> int:
     if args.seed is not None:
         cfg = apply_overrides(cfg, [f"seed={args.seed}"])
     counts = generate_world(args.out, cfg, splits=args.splits, workers=args.workers)
-    print(json.dumps(counts, indent=1))
+    print(dumps(counts, indent=1))
     return 0
 
 
 def _cmd_world_stats(args) -> int:
     if args.compare is not None:
         compared = compare_world_stats(args.data, args.compare)
-        print(json.dumps(compared, indent=1) if args.json else format_world_stats_compare(compared))
+        print(dumps(compared, indent=1) if args.json else format_world_stats_compare(compared))
         return 0
     stats = world_stats(args.data)
-    print(json.dumps(stats, indent=1) if args.json else format_world_stats(stats))
+    print(dumps(stats, indent=1) if args.json else format_world_stats(stats))
     return 0
 
 

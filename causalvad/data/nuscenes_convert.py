@@ -36,7 +36,6 @@ shard per ``ConvertConfig.scenes_per_shard`` scenes). Conventions, as VAD's conv
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import warnings
 from dataclasses import dataclass
@@ -45,7 +44,6 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from causalvad.atomic import atomic_write_text
 from causalvad.config import to_dict
 from causalvad.data.lazy_images import LAZY_IMAGE_INDEX, LazyImageStore, load_image
 from causalvad.data.nuscenes_layout import (
@@ -71,6 +69,7 @@ from causalvad.geometry import (
     Y_MIN,
     command_from_future,
 )
+from causalvad.jsonfile import write_json
 
 IMAGE_INDEX = LAZY_IMAGE_INDEX
 
@@ -158,7 +157,7 @@ def convert_nuscenes(dataroot, version: str, out_dir, split: str = "train", prog
     counts["samples"] = writer.finish()["num_samples"]
     if cfg.images == "lazy":
         index = {"dataroot": str(Path(dataroot).resolve()), "image_size": list(cfg.image_size), "paths": image_index}
-        atomic_write_text(Path(out_dir) / split / IMAGE_INDEX, json.dumps(index))
+        write_json(Path(out_dir) / split / IMAGE_INDEX, index, indent=None)
     counts["manifest"] = str(Path(out_dir) / split / "manifest.json")
     return counts
 

@@ -32,7 +32,6 @@ Choices (fields of ExportConfig):
 
 from __future__ import annotations
 
-import json
 import math
 import warnings
 from dataclasses import dataclass
@@ -42,7 +41,7 @@ from typing import Mapping, Sequence
 import numpy as np
 from tqdm import tqdm
 
-from causalvad.atomic import atomic_path, atomic_write_text
+from causalvad.atomic import atomic_path
 from causalvad.data.nuscenes_export_map import MapWriter, SceneMap, scene_map_from_samples
 from causalvad.data.nuscenes_layout import (
     ATTRIBUTES,
@@ -61,6 +60,7 @@ from causalvad.data.nuscenes_layout import (
 from causalvad.data.sample import DrivingSample
 from causalvad.data.store import open_store
 from causalvad.geometry import CAMERAS, FUTURE_STEPS
+from causalvad.jsonfile import write_json
 
 
 @dataclass
@@ -137,8 +137,8 @@ def export_samples(samples: Sequence[DrivingSample], out_root, version: str = "v
     _write_png_placeholder(out_root / mask_name)
     map_writer.write(out_root / "maps" / "expansion" / f"{cfg.location}.json", cursor_x)
     for table, records in tables.items():
-        atomic_write_text(out_root / version / f"{table}.json", json.dumps(records))
-    atomic_write_text(out_root / version / "splits.json", json.dumps({"export": list(names)}))
+        write_json(out_root / version / f"{table}.json", records, indent=None)
+    write_json(out_root / version / "splits.json", {"export": list(names)}, indent=None)
     counts["scene_names"] = list(names)
     counts["root"] = str(out_root)
     counts["version"] = version
@@ -359,7 +359,7 @@ def _write_can_bus(path: Path, frames, poses, utimes):
         cb = np.asarray(f.can_bus, dtype=np.float64)
         messages.append({"accel": cb[7:10].tolist(), "orientation": list(rotation), "pos": list(translation),
                          "rotation_rate": cb[10:13].tolist(), "utime": utime, "vel": cb[13:16].tolist()})
-    atomic_write_text(path, json.dumps(messages, sort_keys=True))
+    write_json(path, messages, indent=None, sort_keys=True)
 
 
 def _write_jpeg(path: Path, image: np.ndarray, quality: int):

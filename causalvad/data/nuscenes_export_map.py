@@ -11,17 +11,16 @@ expansion v1.3 (nodes, lines, polygons and layer records).
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
-from causalvad.atomic import atomic_write_text
 from causalvad.data.nuscenes_layout import apply_2d, ego_to_global_ours, make_token
 from causalvad.data.sample import DrivingSample
 from causalvad.geometry import X_MAX, X_MIN, Y_MAX, Y_MIN
+from causalvad.jsonfile import write_json
 
 
 @dataclass
@@ -217,4 +216,4 @@ class MapWriter:
         edge = np.maximum(self.max_xy + 100.0, [extent_x, 0.0])
         self.json["canvas_edge"] = [float(edge[0]), float(edge[1])]
         self.json["version"] = "1.3"
-        atomic_write_text(path, json.dumps(self.json))
+        write_json(path, self.json, indent=None)

@@ -17,13 +17,11 @@ sample (the devkit's limit), the highest scored.
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from causalvad.atomic import atomic_write_text
 from causalvad.data.nuscenes_layout import (
     apply_2d,
     attribute_for,
@@ -31,6 +29,7 @@ from causalvad.data.nuscenes_layout import (
     ego_to_global_ours,
     yaw_quaternion,
 )
+from causalvad.jsonfile import write_json
 
 MAX_BOXES_PER_SAMPLE = 500
 
@@ -104,5 +103,5 @@ def detection_results(predictions, samples: Sequence, ego_z: float = 0.0) -> dic
 def detection_results_json(predictions, samples: Sequence, path, ego_z: float = 0.0) -> dict:
     """Write ``detection_results(predictions, samples)`` to ``path`` (atomically); return it."""
     results = detection_results(predictions, samples, ego_z=ego_z)
-    atomic_write_text(path, json.dumps(results))
+    write_json(path, results, indent=None)
     return results

@@ -31,10 +31,11 @@ from pathlib import Path
 import numpy as np
 
 from causalvad import __version__
-from causalvad.atomic import atomic_path, atomic_write_text
+from causalvad.atomic import atomic_path
 from causalvad.data.lazy_images import LAZY_IMAGE_INDEX, LazyImageStore
 from causalvad.data.sample import DrivingSample
 from causalvad.hashing import sha256_of_file
+from causalvad.jsonfile import write_json
 
 FORMAT = "causalvad-store/1"
 _FIXED_ZIP_TIME = (1980, 1, 1, 0, 0, 0)
@@ -224,7 +225,7 @@ class StoreWriter:
             "num_scenes": sum(e["num_scenes"] for e in self.shards.values()),
             "shards": {str(k): self.shards[k] for k in sorted(self.shards)},
         }
-        atomic_write_text(self.split_dir / "manifest.json", json.dumps(manifest, indent=1, sort_keys=True))
+        write_json(self.split_dir / "manifest.json", manifest, indent=1, sort_keys=True)
         return manifest
 
 

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from causalvad.config import apply_overrides
 from causalvad.data.dataset import sequential_batches
+from causalvad.data.fingerprint import world_fingerprint
 from causalvad.data.store import open_store
 from causalvad.engine.inference import load_trained
 from causalvad.hashing import sha256_of_file
@@ -34,6 +35,7 @@ def build_dictionary_from_checkpoint(checkpoint, data_dir, out, overrides=(), ba
         shutil.rmtree(work_dir)
     try:
         dictionary = build_dictionary(model, batches, scis_cfg, work_dir, checkpoint_hash=sha256_of_file(state["path"]), progress=progress)
+        dictionary.world_fingerprint = world_fingerprint(data_dir)  # the store its queries were collected on
         dictionary.save(out)
     finally:
         if work_dir.exists() and not scis_cfg.keep_embeddings:

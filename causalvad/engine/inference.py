@@ -6,7 +6,8 @@ Predictions file (``causalvad predict --out PRED.npz``), arrays over N frames in
   det_boxes (N,Q,7) x, y, z, w, l, h, yaw; det_velocities (N,Q,2); det_scores (N,Q); det_labels (N,Q);
   map_polylines (N,M,20,2) m; map_scores (N,M); map_labels (N,M);
   motion_trajs (N,Q,6,6,2) positions (m) per mode; motion_scores (N,Q,6);
-  ego_query (N,D); ego_agent_attention (N,Q); ego_map_attention (N,M).
+  ego_query (N,D); ego_agent_attention (N,Q); ego_map_attention (N,M);
+  world_fingerprint () str, world_splits () str (JSON): the store predicted on (``data/fingerprint.py``).
 Any planner can be scored from a file holding just ``token`` and ``plan``.
 """
 
@@ -21,6 +22,7 @@ from tqdm import tqdm
 from causalvad.atomic import atomic_path
 from causalvad.data.batch import collate
 from causalvad.data.dataset import sequential_batches
+from causalvad.data.fingerprint import FIELD, SPLITS_FIELD, record_arrays
 from causalvad.data.store import frame_count
 from causalvad.engine.build import build_model
 from causalvad.engine.checkpoint import (
@@ -143,9 +145,14 @@ def predict(model, store, batch_size: int = 8, limit: int = 0, progress: bool = 
     return {k: v[back] for k, v in arrays.items()}
 
 
-def save_predictions(path, predictions: dict) -> None:
+def save_predictions(path, predictions: dict, world: dict | None = None) -> None:
+    """Write ``predictions`` to ``path`` (.npz), with ``world`` (``world_record`` of the store
+    predicted on) as the arrays world_fingerprint and world_splits, so ``evaluate`` can check it."""
+    arrays = {k: v for k, v in predictions.items() if k not in (FIELD, SPLITS_FIELD)}
+    if world is not None:
+        arrays.update(record_arrays(world))
     with atomic_path(path, suffix=".npz") as tmp:
-        np.savez_compressed(tmp, **predictions)
+        np.savez_compressed(tmp, **arrays)
 
 
 def load_predictions(path) -> dict:

@@ -28,6 +28,7 @@ from causalvad.atomic import atomic_write_text
 from causalvad.config import save_yaml, to_dict
 from causalvad.data.batch import collate
 from causalvad.data.dataset import sequential_batches
+from causalvad.data.fingerprint import world_record
 from causalvad.data.store import open_store, remove_stale_temps
 from causalvad.engine.build import build_model, loss_function, parameter_groups
 from causalvad.engine.checkpoint import epoch_checkpoint_name, load_model_state, save_checkpoint
@@ -41,6 +42,7 @@ from causalvad.engine.schedule import lr_factor
 from causalvad.engine.selection import SELECTED_NAME, IndexSampler, prepare_selection
 from causalvad.engine.temporal_queue import TemporalQueue
 from causalvad.errors import NonFiniteLossError, PeerLostError
+from causalvad.jsonfile import dumps, write_json
 
 
 @dataclass
@@ -302,7 +304,7 @@ def train(cfg: RunConfig, data_dir, out_dir, resume: bool = False, dictionary_pa
                     record = {"step": step, "epoch": epoch, "lr": optimizer.param_groups[0]["lr"],
                               "grad_norm": float(grad_norm), "samples_per_s": speed,
                               **{f"loss/{k}": float(v.detach()) for k, v in terms.items()}}
-                    log_file.write(json.dumps(record) + "\n")
+                    log_file.write(dumps(record, indent=None) + "\n")
                     log_file.flush()
                     if tb is not None:
                         for k, v in record.items():
@@ -322,7 +324,7 @@ def train(cfg: RunConfig, data_dir, out_dir, resume: bool = False, dictionary_pa
                     scores = evaluate_loss(model, val_store, cfg, info.device) if val_store is not None else {}
                     if holdout is not None:
                         scores.update(score_holdout(model, holdout, cfg, info.device))
-                    log_file.write(json.dumps({"step": step, "epoch": epoch_done, **scores}) + "\n")
+                    log_file.write(dumps({"step": step, "epoch": epoch_done, **scores}, indent=None) + "\n")
                     log_file.flush()
                     if tb is not None:
                         for k, v in scores.items():
@@ -349,7 +351,8 @@ def train(cfg: RunConfig, data_dir, out_dir, resume: bool = False, dictionary_pa
 
     summary = {"steps": step, "steps_per_epoch": steps_per_epoch, "world_size": info.world_size,
                "final_checkpoint": "last.pt", "selection": selection.record(), "pairs": pair_record,
-               "seconds": time.perf_counter() - started, "samples_per_s": samples_seen / max(1e-9, time.perf_counter() - started)}
+               "seconds": time.perf_counter() - started, "samples_per_s": samples_seen / max(1e-9, time.perf_counter() - started),
+               **world_record(data_dir)}
     checksum = _param_checksum(model)
     if info.world_size > 1:
         gathered = [None] * info.world_size
@@ -359,7 +362,7 @@ def train(cfg: RunConfig, data_dir, out_dir, resume: bool = False, dictionary_pa
     else:
         summary["replica_checksums"] = [checksum]
     if info.is_main:
-        atomic_write_text(out_dir / "summary.json", json.dumps(summary, indent=1))
+        write_json(out_dir / "summary.json", summary, indent=1)
     return summary
 
 

@@ -4,7 +4,8 @@ A planner is a trained run (VAD or CausalVAD), a baseline name (``constant-veloc
 ``ego-mlp``) or a predictions file. A run folder is scored by its final ``last.pt``; a
 ``selected.pt`` only when named. The result's ``checkpoint`` says which file was scored and how
 it was chosen ("final" or "selected on train_holdout"); a checkpoint selected on the split being
-scored (a legacy ``best.pt`` on val) is refused. Perturbations (the robustness suites) act on what the
+scored (a legacy ``best.pt`` on val) is refused. A predictions file made on another world than ``data_dir`` is
+refused (``data/fingerprint.py``); METRICS.json records the world scored on. Perturbations (the robustness suites) act on what the
 model reads: ``perturb`` on its inputs, ``context_noise`` on its named planning sites.
 """
 
@@ -20,6 +21,7 @@ import numpy as np
 import torch
 
 from causalvad.data.dataset import sequential_batches
+from causalvad.data.fingerprint import FIELD, check_same_world, record_of_arrays, world_record
 from causalvad.data.store import frame_count, open_store
 from causalvad.engine.checkpoint import check_scorable, describe_checkpoint
 from causalvad.engine.inference import load_predictions, load_trained, predict
@@ -216,12 +218,16 @@ def evaluate(data_dir, split: str, checkpoint=None, predictions_path=None, proto
     if (checkpoint is None) == (predictions_path is None):
         raise ValueError("give exactly one of --checkpoint (a run, or constant-velocity / ego-mlp) and --predictions")
     store = open_store(data_dir, split)
+    world = world_record(data_dir)
+    world_check = {"status": "match", FIELD: world[FIELD]}  # predicted here, on --data itself
     perturb_args, noise_args = parse_perturb(perturb), parse_context_noise(context_noise)
     scored = None
     if predictions_path is not None:
         if perturb_args or noise_args:
             raise ValueError("--perturb and --context-noise act on a model; they cannot apply to a predictions file")
         predictions = load_predictions(predictions_path)
+        world_check = check_same_world(record_of_arrays(predictions), f"predictions file {predictions_path}", data_dir,
+                                       current=world)
         source = str(predictions_path)
     elif str(checkpoint) in BASELINES:
         if noise_args:
@@ -239,7 +245,8 @@ def evaluate(data_dir, split: str, checkpoint=None, predictions_path=None, proto
     samples, _, _ = align(predictions, store, limit=limit, allow_partial=allow_partial or predictions_path is None,
                           source=f"predictions file {predictions_path}" if predictions_path is not None else source)
     result = score(predictions, samples, protocol=protocol, collision=collision, group_by=tuple(group_by))
-    result.update({"split": split, "source": source, "checkpoint": scored, "perturb": perturb, "context_noise": context_noise})
+    result.update({"split": split, "source": source, "checkpoint": scored, "perturb": perturb, "context_noise": context_noise,
+                   **world, "world_check": world_check})
     expected = frame_count(store, limit)
     result["coverage"] = {"frames_predicted": len(samples), "frames_in_split": len(store), "frames_expected": expected,
                           "fraction": len(samples) / max(1, expected), "partial": len(samples) < expected}

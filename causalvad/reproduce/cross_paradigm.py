@@ -38,6 +38,7 @@ from causalvad.atomic import atomic_write_text
 from causalvad.audit.run import AuditConfig, run_audit, save_audit
 from causalvad.config import ConfigError, apply_overrides
 from causalvad.engine.run_config import PRESETS, run_preset
+from causalvad.jsonfile import write_json
 from causalvad.reproduce.controls import stage_log
 from causalvad.reproduce.parallel_training import TrainingJob
 from causalvad.reproduce.seed_stats import HORIZONS, mean_std, planning_cell, split_std
@@ -177,7 +178,7 @@ def cross_paradigm_lines(cells: dict, stds: dict, meta: dict) -> list[str]:
 def write_cross_paradigm(out: Path, cells: dict, meta: dict) -> Path:
     """OUT/cross_paradigm.md and OUT/cross_paradigm.json (means, ``std``, ``meta``), each atomic."""
     means, stds = split_std(cells)
-    atomic_write_text(out / "cross_paradigm.json", json.dumps({"rows": means, "std": stds, "meta": meta}, indent=1))
+    write_json(out / "cross_paradigm.json", {"rows": means, "std": stds, "meta": meta}, indent=1)
     path = out / "cross_paradigm.md"
     atomic_write_text(path, "\n".join(cross_paradigm_lines(means, stds, meta)) + "\n")
     return path

@@ -26,9 +26,9 @@ from pathlib import Path
 
 import torch
 
-from causalvad.atomic import atomic_write_text
 from causalvad.audit.compare import compare_audits
 from causalvad.config import apply_overrides
+from causalvad.data.fingerprint import world_record
 from causalvad.data.store import StoreError, open_store
 from causalvad.engine.checkpoint import check_scorable, describe_checkpoint, load_checkpoint
 from causalvad.engine.dictionary_pipeline import build_dictionary_from_checkpoint
@@ -45,6 +45,7 @@ from causalvad.eval.evaluate import (
     score,
 )
 from causalvad.eval.verdicts import claim_verdicts, testbed_bites
+from causalvad.jsonfile import write_json
 from causalvad.reproduce import controls
 from causalvad.reproduce.closed_loop_tables import closed_loop_tables
 from causalvad.reproduce.controls import stage_log as _log
@@ -151,9 +152,11 @@ class _Evaluator:
         result = score(preds, samples, upstream=condition is None and split == "val")
         result.update({"split": split, "method": method, "seed": seed, "condition": condition, "checkpoint": scored,
                        "predict_seconds": seconds, "frames_per_second": len(samples) / max(seconds, 1e-9)})
-        atomic_write_text(path, json.dumps(result, indent=1))
+        world = world_record(self.world)
+        result.update(world)
+        write_json(path, result, indent=1)
         if save_predictions:
-            save(self.out / "predictions" / f"{method}-s{seed}" / f"{name}.npz", preds)
+            save(self.out / "predictions" / f"{method}-s{seed}" / f"{name}.npz", preds, world=world)
         return result
 
 
@@ -325,7 +328,7 @@ def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=Non
             "machine": f"{platform.machine()}, {torch.get_num_threads()} threads", "torch": torch.__version__,
             "wall_seconds": time.perf_counter() - started, "full": full, "closed_loop": closed_loop or full,
             "checkpoint": "last.pt (final)", "checkpoints": _scored_checkpoints(out, {**runs, **control, **cross_runs})}
-    atomic_write_text(out / "tables.json", json.dumps({**means, **extra, "std": stds, "meta": meta}, indent=1))
+    write_json(out / "tables.json", {**means, **extra, "std": stds, "meta": meta}, indent=1)
 
     figures = write_figures(out, world, runs, progress=progress)
     from causalvad.audit.figure import audit_figure  # heavy: Pillow, matplotlib

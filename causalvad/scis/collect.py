@@ -24,7 +24,6 @@ layer, the model's own ``cfg.loss`` cost weights): the batches must carry target
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,7 +33,7 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
-from causalvad.atomic import atomic_write_text
+from causalvad.jsonfile import write_json
 from causalvad.model.box_code import encode_boxes
 from causalvad.model.config import LossConfig
 from causalvad.scis.config import SCISConfig
@@ -86,7 +85,7 @@ class EmbeddingSpill:
         """Flush, close and return the rows as a read-only memmap (N,D) (an empty array if N=0)."""
         self.flush()
         self._file.close()
-        atomic_write_text(self.meta_path, json.dumps({"rows": self.rows, "dim": self.dim, "dtype": "float32"}))
+        write_json(self.meta_path, {"rows": self.rows, "dim": self.dim, "dtype": "float32"}, indent=None)
         if self.rows == 0:
             return np.empty((0, self.dim), dtype=np.float32)
         return np.memmap(self.path, dtype=np.float32, mode="r", shape=(self.rows, self.dim))

@@ -49,7 +49,8 @@ class ConfounderDictionary:
 
     ``collection`` says which queries were clustered (collect mode and thresholds), ``counts``
     how many (samples seen, rows collected per set). ``path`` is the file it was loaded from
-    (not saved; it names the file in errors).
+    (not saved; it names the file in errors); ``world_fingerprint`` the store collected on (saved
+    in the metadata when known).
     """
 
     Z_o: torch.Tensor
@@ -62,6 +63,7 @@ class ConfounderDictionary:
     collection: dict = field(default_factory=dict)
     counts: dict = field(default_factory=dict)
     path: str | None = None
+    world_fingerprint: str | None = None  # of the store it was collected on (``data/fingerprint.py``); None: unrecorded
 
     def __post_init__(self):
         widths = {name: tuple(getattr(self, name).shape) for name in TENSOR_NAMES}
@@ -116,6 +118,7 @@ class ConfounderDictionary:
             "collection": json.dumps(self.collection, sort_keys=True),
             "counts": json.dumps(self.counts, sort_keys=True),
             "tensor_sha256": tensor_sha256({name: getattr(self, name) for name in TENSOR_NAMES}),
+            **({"world_fingerprint": self.world_fingerprint} if self.world_fingerprint else {}),
         }
 
     def save(self, path: str | os.PathLike) -> Path:
@@ -174,6 +177,7 @@ class ConfounderDictionary:
             collection=field_value("collection", json.loads),
             counts=field_value("counts", json.loads),
             path=str(path),
+            world_fingerprint=meta.get("world_fingerprint"),
         )
         if list(dictionary.k) != list(k):
             raise DictionaryError(f"{where}: metadata field 'k' is {k} but the tensors hold {list(dictionary.k)} prototypes")

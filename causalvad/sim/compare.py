@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from causalvad.eval.bootstrap import DEFAULT_REPLICATES, Estimand, difference_interval, interval, ratio
+from causalvad.data.fingerprint import check_same_records, record_of
 from causalvad.jsonfile import read_json
 from causalvad.sim.profile import profile_names
 
@@ -103,14 +104,18 @@ def _estimand(per_seed: list[dict], metric: str) -> Estimand | None:
     return ratio(x, w)
 
 
-def compare_drives(planners: dict[str, list], reference: str, n_boot: int = DEFAULT_REPLICATES, seed: int = 0) -> dict:
+def compare_drives(planners: dict[str, list], reference: str, n_boot: int = DEFAULT_REPLICATES, seed: int = 0,
+                   allow_mismatch: bool = False) -> dict:
     """``planners``: name -> DRIVE.json paths (one per seed). Returns {'routes', 'reference',
     'planners': {name: {'seeds', 'files', 'perturb', 'metrics': {metric: interval (+ 'difference' for a
-    non-reference planner)}}}}."""
+    non-reference planner)}}}, 'world_check'}. Files driven on different worlds (their recorded
+    ``world_fingerprint``) are an error unless ``allow_mismatch`` (then recorded in 'world_check')."""
     if reference not in planners:
         raise ValueError(f"--reference {reference!r} is not among the planners ({', '.join(planners)})")
     drives = {name: [(Path(p), load_drive(p)) for p in paths] for name, paths in planners.items()}
-    return compare_loaded(drives, reference, n_boot, seed)
+    world_check = check_same_records({str(path): record_of(d) for entries in drives.values() for path, d in entries},
+                                     "world", allow_mismatch=allow_mismatch)
+    return {**compare_loaded(drives, reference, n_boot, seed), "world_check": world_check}
 
 
 def compare_loaded(drives: dict[str, list[tuple[Path, dict]]], reference: str, n_boot: int = DEFAULT_REPLICATES,

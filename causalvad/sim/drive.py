@@ -13,13 +13,12 @@ command gives the same bytes.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
-from causalvad.atomic import atomic_write_text
+from causalvad.jsonfile import write_json
 from causalvad.sim.driving_score import aggregate
 from causalvad.sim.pdms import aggregate_pdms
 from causalvad.sim.profile import driving_rules, pdms_rules, profile_names, profile_record
@@ -143,7 +142,7 @@ def run_drive(world, split: str, planner_spec, data_dir=None, routes: int = 10, 
 
 
 def write_drive_json(path, result: dict) -> None:
-    atomic_write_text(path, json.dumps(result, indent=1, sort_keys=True) + "\n")
+    write_json(path, result, indent=1, sort_keys=True)
 
 
 def format_drive(result: dict) -> str:

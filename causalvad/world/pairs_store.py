@@ -4,7 +4,8 @@ and ``PAIRS/pairs.json`` (kinds, kept pairs, attempts, drops by reason, expert r
 What a pair is, how it is drawn and checked: ``causalvad.world.pairs``. Layout::
 
     PAIRS/
-      pairs.json              generator, seed, world_config, config, interventions: {name: {kind,
+      pairs.json              generator, seed, world_config, config, world_fingerprint and world_splits
+                              (the world store drawn from), pairs_fingerprint, interventions: {name: {kind,
                               pairs, attempts, dropped, base_redraws, floor_m | tolerance_m,
                               onset_lead_s, expert_response_m: {mean, min, max}}}
       jaywalker/              a store split (``StoreWriter``): manifest.json, shard-00000.npz, ...
@@ -33,7 +34,9 @@ from tqdm import tqdm
 
 from causalvad.atomic import atomic_write_text
 from causalvad.config import ConfigError, from_dict, to_dict
+from causalvad.data.fingerprint import world_fingerprint, world_record
 from causalvad.data.store import StoreError, StoreWriter, list_splits, open_store
+from causalvad.jsonfile import write_json
 from causalvad.threads import default_threads
 from causalvad.world.config import WorldConfig
 from causalvad.world.interventions import INTERVENTIONS
@@ -121,8 +124,9 @@ def generate_pairs(data, out, pcfg: PairsConfig, interventions=None, workers: in
     finally:
         if bar is not None:
             bar.close()
-    summary = _summary(out, cfg, pcfg, writers)
-    atomic_write_text(out / "pairs.json", json.dumps(summary, indent=1, sort_keys=False))
+    summary = {**_summary(out, cfg, pcfg, writers), **world_record(data), "pairs_fingerprint": None}
+    summary["pairs_fingerprint"] = world_fingerprint(out)  # after every split is finished
+    write_json(out / "pairs.json", summary, indent=1, sort_keys=False)
     return summary
 
 
@@ -131,7 +135,7 @@ def _write_results(results, writers, bar, atomic_write_text) -> None:
         writer = writers[name]
         writer.write_shard(shard, samples)
         stats = {"shard": shard, "sha256": writer.shards[shard]["sha256"], **stats}
-        atomic_write_text(_stats_path(writer.split_dir, shard), json.dumps(stats, indent=1))
+        write_json(_stats_path(writer.split_dir, shard), stats, indent=1)
         if bar is not None:
             bar.update(stats["kept"])
 

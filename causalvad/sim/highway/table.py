@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from causalvad.atomic import atomic_write_text
+from causalvad.jsonfile import write_json
 from causalvad.sim.drive import write_drive_json
 from causalvad.sim.highway import HIGHWAY_ENV_VERSION
 from causalvad.sim.highway.drive import run_highway_drive
@@ -97,7 +98,7 @@ def highway_table(planners: dict[str, list[tuple[int, str]]], episodes: int, out
     table = {"episodes": episodes, "first_episode": first_episode, "envs": list(envs),
              "perturbations": [perturb_name(p) for p in perturbs], "data_dir": None if data_dir is None else str(data_dir),
              "rows": rows, "markdown": markdown(rows)}
-    atomic_write_text(out, json.dumps(table, indent=1, sort_keys=True) + "\n")
+    write_json(out, table, indent=1, sort_keys=True)
     atomic_write_text(out.with_suffix(".md"), table["markdown"] + "\n")
     return table
 
