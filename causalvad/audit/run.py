@@ -255,11 +255,17 @@ def run_audit(checkpoint: str, data_dir, pairs_dir=None, splits=None, by=(), lim
 def save_audit(path, audit: Audit) -> Path:
     """Write PATH (AUDIT.json) and its sibling PATH.npz, both atomically; returns the .npz path."""
     path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"--out {path} is a folder; expected a file name such as {path / 'AUDIT.json'}")
     npz = path.with_suffix(".npz")
     with atomic_path(npz, suffix=".npz") as tmp:
         np.savez_compressed(tmp, **audit.arrays)
     summary = {**audit.summary, "arrays": npz.name, "arrays_sha256": sha256_of_file(npz)}
-    write_json(path, summary, indent=1)
+    try:
+        write_json(path, summary, indent=1)
+    except BaseException:  # AUDIT.json could not be written: no arrays without the file that names them
+        npz.unlink(missing_ok=True)
+        raise
     audit.summary = summary
     return npz
 

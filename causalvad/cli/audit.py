@@ -109,6 +109,8 @@ def _cmd_audit(args) -> int:
 
     if args.figure is not None and not str(args.figure).lower().endswith(".png"):
         raise ValueError(f"--figure {args.figure}: expected a file name ending in .png")
+    if Path(args.out).is_dir():  # named before the audit runs, so no AUDIT.npz is left beside a folder
+        raise ValueError(f"--out {args.out} is a folder; expected a file name such as {Path(args.out) / 'AUDIT.json'}")
     fit_named_baseline(args.checkpoint, args.data, args.seed)
     cfg = AuditConfig(decel_threshold=args.decel_threshold, accel_eps=args.accel_eps, bootstrap=args.bootstrap, seed=args.seed)
     audit = run_audit(args.checkpoint, args.data, pairs_dir=args.pairs, splits=args.splits, by=tuple(args.by),

@@ -5,7 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from causalvad.cli.common import OVERRIDES_HELP, add_command, count, presets_help
-from causalvad.config import apply_overrides
+from causalvad.config import ConfigError, apply_overrides
+from causalvad.data.out_folder import check_out_folder
 from causalvad.engine.run_config import load_run_config, run_preset
 from causalvad.jsonfile import dumps
 
@@ -59,22 +60,29 @@ def _cmd_train(args) -> int:
     for flag, value in (("--epochs", args.epochs), ("--max-steps", args.max_steps)):
         if value is not None and value < 1:
             raise ValueError(f"{flag} is {value}; expected a positive integer")
-    options = args.overrides or args.epochs is not None or args.max_steps is not None or args.scis is not None or args.preset is not None
-    if args.resume and not options:
-        # `--data D --out R --resume`: the run's saved config.yaml as it is
-        cfg = load_run_config(Path(args.out) / "config.yaml")
+    check_out_folder(args.out, "train", "a run folder", own="training run")  # --out RUN resumes RUN
+    extra = []
+    if args.epochs is not None:
+        extra += [f"train.epochs={args.epochs}", "train.max_steps=0"]
+    if args.max_steps is not None:
+        extra.append(f"train.max_steps={args.max_steps}")
+    if args.scis is not None:
+        extra.append(f"scis.mode={args.scis}")
+    saved = Path(args.out) / "config.yaml"
+    if args.resume:
+        # `--resume`: the run's saved config.yaml, with only what was typed over it, so train()
+        # can list no difference the user did not type (a preset's defaults never enter)
+        if not saved.is_file():
+            raise ValueError(f"--resume: {saved} does not exist; {args.out} holds no run to resume")
+        cfg = load_run_config(saved)
+        if args.preset is not None and args.preset != cfg.preset:
+            raise ValueError(f"--resume: --preset {args.preset} does not match the run in {args.out} (preset: saved "
+                             f"{cfg.preset!r}); drop --preset to continue with its saved {saved}, or choose another --out")
+        cfg = apply_overrides(cfg, [*args.overrides, *extra])
     else:
-        # the options as given; with --resume (or on an interrupted run folder) train() checks
-        # that they match the saved config, so re-running the original command resumes
-        cfg = run_preset(args.preset or "nano", args.overrides)
-        extra = []
-        if args.epochs is not None:
-            extra += [f"train.epochs={args.epochs}", "train.max_steps=0"]
-        if args.max_steps is not None:
-            extra.append(f"train.max_steps={args.max_steps}")
-        if args.scis is not None:
-            extra.append(f"scis.mode={args.scis}")
-        cfg = apply_overrides(cfg, extra)
+        # the options as given; on an interrupted run folder train() checks that they match the
+        # saved config, so re-running the original command resumes
+        cfg = apply_overrides(run_preset(args.preset or "nano", args.overrides), extra)
     dictionary = args.dictionary
     if dictionary is not None and cfg.scis.mode == "none":
         raise ValueError(f"--dictionary {dictionary} is given with scis.mode=none (the VAD baseline reads no dictionary); "
@@ -96,7 +104,7 @@ def _recorded_dictionary(run_dir):
 def _cmd_build_dictionary(args) -> int:
     from causalvad.engine.dictionary_pipeline import build_dictionary_from_checkpoint  # heavy: torch
 
-    overrides = [o if o.startswith("scis.") else f"scis.{o}" for o in args.overrides]
+    overrides = [_scis_override(o) for o in args.overrides]  # each checked as typed, before the model is loaded
     if args.k is not None:
         overrides.append(f"scis.k=[{args.k}]")
     if args.algorithm is not None:
@@ -107,6 +115,22 @@ def _cmd_build_dictionary(args) -> int:
                                                   batch_size=args.batch_size, progress=not args.quiet)
     print(f"wrote {args.out}: k={tuple(dictionary.k)} algorithm={dictionary.algorithm} width={dictionary.embed_dim}")
     return 0
+
+
+def _scis_override(typed: str) -> str:
+    """``typed`` (``scis.KEY=VALUE`` or ``KEY=VALUE``) as a scis.* override; an error names the key
+    as the user typed it."""
+    key = typed.split("=", 1)[0].strip()
+    if "." in key and not key.startswith("scis."):
+        raise ValueError(f"build-dictionary override {typed!r}: {key!r} is not a scis.* key; build-dictionary takes "
+                         f"scis.* overrides only (e.g. scis.collect=confident): the {key.split('.')[0]}.* options belong "
+                         "to the training of the baseline")
+    override = typed if typed.startswith("scis.") else f"scis.{typed}"
+    try:
+        apply_overrides(run_preset("nano"), [override])
+    except ConfigError as e:
+        raise ConfigError(f"build-dictionary override {typed!r}: {e}") from None
+    return override
 
 
 def _cmd_profile(args) -> int:

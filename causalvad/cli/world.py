@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from causalvad.cli.common import add_command
 from causalvad.config import apply_overrides
+from causalvad.data.out_folder import check_out_folder
 from causalvad.data.store import open_store
 from causalvad.jsonfile import dumps
 from causalvad.world.config import world_preset
@@ -105,6 +106,7 @@ def _cmd_interventions(args) -> int:
             raise ValueError(f"{flag} is {value}; expected a positive integer")
     if args.seed is not None and args.seed < 0:
         raise ValueError(f"--seed is {args.seed}; expected 0 or a positive integer")
+    check_out_folder(args.out, "interventions", "a pairs folder", own="pairs folder")  # before anything is made
     names = None
     if args.interventions is not None:
         names = [n.strip() for n in args.interventions.split(",") if n.strip()]

@@ -29,6 +29,7 @@ import torch
 from causalvad.audit.compare import compare_audits
 from causalvad.config import apply_overrides
 from causalvad.data.fingerprint import world_record
+from causalvad.data.out_folder import check_out_folder
 from causalvad.data.store import StoreError, open_store
 from causalvad.engine.checkpoint import check_scorable, describe_checkpoint, load_checkpoint
 from causalvad.engine.dictionary_pipeline import build_dictionary_from_checkpoint
@@ -245,16 +246,16 @@ def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=Non
     if seeds < 1:
         raise ValueError(f"--seeds must be at least 1, got {seeds}")
     out = Path(out)
+    check_out_folder(out, "reproduce", "a reproduce folder")  # every input is checked before anything is made
+    world = Path(data_dir) if data_dir else out / "world"
+    if data_dir and not _world_ready(world):
+        raise ValueError(f"--data {world}: not a complete world store (needs train, val and {', '.join(COUNTERFACTUAL_SPLITS)})")
+    base_cfg = run_preset(preset, overrides)
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
-    world = Path(data_dir) if data_dir else out / "world"
     if not _world_ready(world):
-        if data_dir:
-            raise ValueError(f"--data {world}: not a complete world store (needs train, val and {', '.join(COUNTERFACTUAL_SPLITS)})")
         _log(f"generating the {preset} world in {world}", progress)
         generate_world(world, world_preset(preset), progress=progress)
-
-    base_cfg = run_preset(preset, overrides)
     evaluator = _Evaluator(out, world, progress)
     threads = torch.get_num_threads()
 

@@ -66,6 +66,23 @@ def test_every_table_key_is_produced(smoke_run):
         assert (out / "figures" / figure).stat().st_size > 0
 
 
+def _refuse(constant):
+    raise ValueError(f"bare {constant} in a JSON file")
+
+
+def test_every_json_file_of_the_run_is_strict_and_knows_its_world(smoke_run):
+    """tables.json, every METRICS.json, AUDIT.json, pairs.json, manifests, summaries: no bare
+    NaN / Infinity (a browser or jq reads them), and the metrics name the world they scored."""
+    out, _ = smoke_run
+    files = sorted(out.rglob("*.json"))
+    assert out / "tables.json" in files
+    for path in files:
+        json.loads(path.read_text(), parse_constant=_refuse)
+    metrics = json.loads((out / "metrics" / "VAD-s0" / "val.json").read_text())
+    assert len(metrics["world_fingerprint"]) == 64 and "val" in metrics["world_splits"]
+    assert all(len(json.loads(p.read_text())["world_fingerprint"]) == 64 for p in (out / "runs").glob("*/summary.json"))
+
+
 def test_a_second_run_redoes_no_finished_stage(smoke_run, tmp_path):
     out, _ = _own_copy(smoke_run, tmp_path)
     checkpoint = out / "runs" / "vad-s0" / "last.pt"
