@@ -11,6 +11,7 @@ from causalvad.audit.compare import compare_audits, format_comparison
 from causalvad.audit.figure import audit_figure
 from causalvad.audit.run import load_audit
 from causalvad.cli import main
+from causalvad.data.fingerprint import world_fingerprint
 from causalvad.data.store import open_store
 from causalvad.world.config import COUNTERFACTUAL_SPLITS
 
@@ -47,6 +48,10 @@ def test_the_audit_of_a_run_writes_json_arrays_and_figure(world_run_pairs, tmp_p
     assert summary["pairs"]["lead_braking"]["kind"] == "causal" and summary["pairs"]["lead_braking"]["num_pairs"] == 4
     assert "spurious_sensitivity" in summary["pairs"]["crosswalk_paint"]
     assert {"agents_swap", "agents_zero", "map_swap", "map_zero", "ego_velocity_zero"} <= set(summary["reliance"])
+    # the world and the pairs set it was made on, for audit-compare to check; strict JSON throughout
+    assert summary["world_fingerprint"] == world_fingerprint(world) and summary["pairs_fingerprint"] == world_fingerprint(pairs)
+    assert summary["pairs_check"]["status"] == "unrecorded"  # the hand-made pairs.json records no world
+    json.loads(out.read_text(), parse_constant=lambda c: pytest.fail(f"bare {c} in AUDIT.json"))
     audit = load_audit(out)
     assert audit.arrays["events/val/l2"].shape == (12,) and audit.arrays["pairs/lead_braking/pair_id"].tolist() == [0, 1, 2, 3]
     assert (tmp_path / "vad.png").read_bytes()[:4] == b"\x89PNG"

@@ -131,6 +131,7 @@ def test_bad_env_arguments(raster_world):
 def test_drive_command_writes_json_and_video(tmp_path):
     """`causalvad drive` end to end on a smoke store: DRIVE.json, a GIF, the inertia test."""
     from causalvad.cli import main
+    from causalvad.data.fingerprint import world_fingerprint
     from causalvad.world.generate import generate_world
 
     data = tmp_path / "world"
@@ -143,6 +144,7 @@ def test_drive_command_writes_json_and_video(tmp_path):
     result = json.loads(out.read_text())
     assert result["routes"][0]["success"] and result["inertia"]["start_rate"] == 1.0
     assert result["inertia"]["false_start_rate"] == 0.0
+    assert result["world_fingerprint"] == world_fingerprint(data)  # what drive-compare checks
     gif = tmp_path / "DRIVE_videos" / "route-val-0000.gif"
     assert gif.exists() and gif.read_bytes()[:3] == b"GIF"
     assert result["profile"]["driving"]["name"] == "bench2drive" and result["profile"]["pdms"]["name"] == "navsim-v1"

@@ -49,6 +49,10 @@ def test_pairs_of_another_world_are_refused_by_audit(worlds_and_pairs, tmp_path,
                  "--out", str(out), "--quiet"]) == 1
     assert "different worlds" in capsys.readouterr().err
     assert not out.exists() and not out.with_suffix(".npz").exists()
+    # agent-use checks the pairs before it loads the run
+    assert main(["agent-use", "--checkpoint", str(tmp_path / "any-run"), "--data", str(w2), "--pairs", str(pairs),
+                 "--out", str(tmp_path / "use.json"), "--quiet"]) == 1
+    assert "different worlds" in capsys.readouterr().err and not (tmp_path / "use.json").exists()
 
 
 def test_an_old_pairs_json_is_checked_by_its_world_config(worlds_and_pairs, tmp_path, capsys):
