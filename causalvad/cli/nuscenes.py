@@ -3,7 +3,6 @@ dataroot as a store (both through the official nuscenes-devkit, the [nuscenes] e
 
 from __future__ import annotations
 
-
 from causalvad.cli.common import add_command
 from causalvad.data.nuscenes_convert import convert_nuscenes
 from causalvad.data.nuscenes_export import export_nuscenes

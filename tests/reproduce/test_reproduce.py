@@ -142,7 +142,7 @@ def test_the_oracle_is_trained_on_the_decorrelated_world_and_scored_on_the_defau
     # the same world but for the decorrelation: same size, knobs and seed
     for key in ("num_train", "seed", "ego_inertia", "co_occurrence", "intersection_decel"):
         assert oracle_manifest["meta"]["config"][key] == default_manifest["meta"]["config"][key]
-    run_config = (out / "runs" / f"oracle-s0" / "config.yaml").read_text()
+    run_config = (out / "runs" / "oracle-s0" / "config.yaml").read_text()
     assert run_config == (out / "runs" / "vad-s0" / "config.yaml").read_text()  # trained exactly like VAD
     assert ORACLE in tables["main"] and ORACLE in tables["counterfactual"]
 
