@@ -73,15 +73,8 @@ def _cmd_fit_ego_mlp(args) -> int:
 
 
 def _cmd_predict(args) -> int:
-    from causalvad.engine.checkpoint import (  # heavy: torch
-        check_scorable,
-        describe_checkpoint,
-    )
-    from causalvad.engine.inference import (  # heavy: torch
-        load_trained,
-        predict,
-        save_predictions,
-    )
+    from causalvad.engine.checkpoint import check_scorable, describe_checkpoint  # heavy: torch
+    from causalvad.engine.inference import load_trained, predict, save_predictions  # heavy: torch
 
     model, _, state = load_trained(args.checkpoint)
     check_scorable(state, args.split, "predict")  # its predictions would be scored on the split it was chosen on

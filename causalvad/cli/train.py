@@ -102,9 +102,7 @@ def _recorded_dictionary(run_dir):
 
 
 def _cmd_build_dictionary(args) -> int:
-    from causalvad.engine.dictionary_pipeline import (
-        build_dictionary_from_checkpoint,  # heavy: torch
-    )
+    from causalvad.engine.dictionary_pipeline import build_dictionary_from_checkpoint  # heavy: torch
 
     overrides = [_scis_override(o) for o in args.overrides]  # each checked as typed, before the model is loaded
     if args.k is not None:

@@ -9,12 +9,7 @@ from causalvad.data.store import open_store
 from causalvad.jsonfile import dumps
 from causalvad.world.config import world_preset
 from causalvad.world.generate import generate_world
-from causalvad.world.stats import (
-    compare_world_stats,
-    format_world_stats,
-    format_world_stats_compare,
-    world_stats,
-)
+from causalvad.world.stats import compare_world_stats, format_world_stats, format_world_stats_compare, world_stats
 
 # The names of causalvad.world.interventions.INTERVENTIONS, here so that building the parser
 # imports nothing heavy (tests/world/test_interventions.py checks that the two agree).
@@ -102,14 +97,8 @@ def _cmd_show(args) -> int:
 
 
 def _cmd_interventions(args) -> int:
-    from causalvad.world.pairs import (  # heavy: the world's simulator (scipy, shapely)
-        check_interventions,
-        pairs_preset,
-    )
-    from causalvad.world.pairs_store import (  # heavy: scipy, shapely
-        format_pairs_table,
-        generate_pairs,
-    )
+    from causalvad.world.pairs import check_interventions, pairs_preset  # heavy: the world's simulator (scipy, shapely)
+    from causalvad.world.pairs_store import format_pairs_table, generate_pairs  # heavy: scipy, shapely
 
     for flag, value in (("--pairs", args.pairs), ("--workers", args.workers)):
         if value is not None and value < 1:
