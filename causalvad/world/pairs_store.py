@@ -32,7 +32,6 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from causalvad.atomic import atomic_write_text
 from causalvad.config import ConfigError, from_dict, to_dict
 from causalvad.data.fingerprint import world_fingerprint, world_record
 from causalvad.data.store import StoreError, StoreWriter, list_splits, open_store
@@ -116,11 +115,11 @@ def generate_pairs(data, out, pcfg: PairsConfig, interventions=None, workers: in
     try:
         if workers <= 1 or len(jobs) <= 1:
             results = map(_work, jobs)
-            _write_results(results, writers, bar, atomic_write_text)
+            _write_results(results, writers, bar)
         else:
             ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
             with ctx.Pool(workers) as pool:
-                _write_results(pool.imap_unordered(_work, jobs), writers, bar, atomic_write_text)
+                _write_results(pool.imap_unordered(_work, jobs), writers, bar)
     finally:
         if bar is not None:
             bar.close()
@@ -130,7 +129,7 @@ def generate_pairs(data, out, pcfg: PairsConfig, interventions=None, workers: in
     return summary
 
 
-def _write_results(results, writers, bar, atomic_write_text) -> None:
+def _write_results(results, writers, bar) -> None:
     for name, shard, (samples, stats) in results:
         writer = writers[name]
         writer.write_shard(shard, samples)
