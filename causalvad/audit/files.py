@@ -1,6 +1,6 @@
 """The audit's file-only path: a planner known only by its predictions files (``audit --predictions DIR``).
 
-Imports: numpy, the store reader, ``engine.inference.load_predictions`` and ``eval.evaluate.align``
+Imports: numpy, the store reader, the world fingerprint check, ``engine.inference.load_predictions`` and ``eval.evaluate.align``
 (the very checks `causalvad evaluate --predictions` makes), and the file hash.
 
 The contract (docs/external_planners.md)::
@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from causalvad.data.fingerprint import check_same_world, record_of_arrays
 from causalvad.data.store import frame_count
 from causalvad.engine.inference import load_predictions
 from causalvad.eval.evaluate import align
@@ -60,10 +61,13 @@ class FilePlanner:
                                     f"(SPLIT.npz) and per intervention (pairs/NAME.npz), as `causalvad predict` writes them")
         self.spec = str(predictions_dir)
         self.pairs_dir = None if pairs_dir is None else Path(pairs_dir).resolve()
-        self.record: dict = {"predictions_dir": str(predictions_dir), "files": {}}
+        self.record: dict = {"predictions_dir": str(predictions_dir), "files": {}, "world_checks": {}}
+        self.data_dir = None
 
     def check_files(self, data_dir, splits, interventions) -> None:
-        """Every file the audit will read is there (before any work); the error names the first missing one."""
+        """Every file the audit will read is there (before any work); the error names the first missing one.
+        ``data_dir`` is the world every file must have been made on (pair splits too: their pairs come from it)."""
+        self.data_dir = data_dir
         for root, split, pairs in [(data_dir, s, False) for s in splits] + [(self.pairs_dir, i, True) for i in interventions]:
             self._file(root, split, pairs)
 
@@ -86,8 +90,10 @@ class FilePlanner:
             raise ValueError(f"--predictions {self.dir}: a predictions file cannot be perturbed ({perturb}); {FILE_ONLY_REASON}")
         path = self._file_for(store)
         preds = load_predictions(path)
-        _, order, plans = align(preds, store, limit=0, allow_partial=False, source=f"predictions file {path}")
         rel = str(path.relative_to(self.dir))
+        if self.data_dir is not None:  # the world first: two worlds can share every token name
+            self.record["world_checks"][rel] = check_same_world(record_of_arrays(preds), f"predictions file {path}", self.data_dir)
+        _, order, plans = align(preds, store, limit=0, allow_partial=False, source=f"predictions file {path}")
         self.record["files"][rel] = sha256_of_file(path)
         in_store = np.empty((len(order), 6, 2), dtype=np.float64)
         in_store[order] = np.asarray(plans, dtype=np.float64)

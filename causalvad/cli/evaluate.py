@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
 from causalvad.atomic import atomic_write_text
 from causalvad.cli.common import add_command, count, fit_named_baseline
+from causalvad.data.fingerprint import world_record
 from causalvad.data.store import open_store
+from causalvad.jsonfile import dumps
 
 
 def register(sub) -> None:
@@ -96,7 +97,7 @@ def _cmd_predict(args) -> int:
     for data, split, out in jobs:
         preds = predict(model, open_store(data, split), batch_size=args.batch_size, limit=args.limit, progress=not args.quiet)
         Path(out).parent.mkdir(parents=True, exist_ok=True)
-        save_predictions(out, preds)
+        save_predictions(out, preds, world=world_record(args.data))
         print(f"wrote {len(preds['token'])} predictions to {out}")
     return 0
 
@@ -121,7 +122,7 @@ def _cmd_evaluate(args) -> int:
                       protocol=args.protocol, collision=args.collision, perturb=args.perturb,
                       context_noise=args.context_noise, limit=args.limit, progress=not args.quiet, seed=args.seed,
                       group_by=tuple(args.by), allow_partial=args.allow_partial)
-    text = json.dumps(result, indent=1)
+    text = dumps(result, indent=1)
     if args.out:
         atomic_write_text(args.out, text)
     planning = result["planning"]

@@ -3,12 +3,11 @@ dataroot as a store (both through the official nuscenes-devkit, the [nuscenes] e
 
 from __future__ import annotations
 
-import json
-
 from causalvad.cli.common import add_command
 from causalvad.data.nuscenes_convert import convert_nuscenes
 from causalvad.data.nuscenes_export import export_nuscenes
 from causalvad.data.nuscenes_export_pairs import PAIRS_VERSION, export_pairs_nuscenes
+from causalvad.jsonfile import dumps
 
 
 def register(sub) -> None:
@@ -42,10 +41,10 @@ def _cmd_export_nuscenes(args) -> int:
         result = export_pairs_nuscenes(args.pairs, args.out, version=args.version or PAIRS_VERSION)
     else:
         result = export_nuscenes(args.data, args.split, args.out, version=args.version or "v1.0-mini")
-    print(json.dumps(result, indent=1))
+    print(dumps(result, indent=1))
     return 0
 
 
 def _cmd_convert_nuscenes(args) -> int:
-    print(json.dumps(convert_nuscenes(args.dataroot, args.version, args.out, split=args.split, images=args.images), indent=1))
+    print(dumps(convert_nuscenes(args.dataroot, args.version, args.out, split=args.split, images=args.images), indent=1))
     return 0

@@ -26,9 +26,10 @@ from pathlib import Path
 
 import torch
 
-from causalvad.atomic import atomic_write_text
 from causalvad.audit.compare import compare_audits
 from causalvad.config import apply_overrides
+from causalvad.data.fingerprint import world_record
+from causalvad.data.out_folder import check_out_folder
 from causalvad.data.store import StoreError, open_store
 from causalvad.engine.checkpoint import check_scorable, describe_checkpoint, load_checkpoint
 from causalvad.engine.dictionary_pipeline import build_dictionary_from_checkpoint
@@ -45,6 +46,7 @@ from causalvad.eval.evaluate import (
     score,
 )
 from causalvad.eval.verdicts import claim_verdicts, testbed_bites
+from causalvad.jsonfile import write_json
 from causalvad.reproduce import controls
 from causalvad.reproduce.closed_loop_tables import closed_loop_tables
 from causalvad.reproduce.controls import stage_log as _log
@@ -151,9 +153,11 @@ class _Evaluator:
         result = score(preds, samples, upstream=condition is None and split == "val")
         result.update({"split": split, "method": method, "seed": seed, "condition": condition, "checkpoint": scored,
                        "predict_seconds": seconds, "frames_per_second": len(samples) / max(seconds, 1e-9)})
-        atomic_write_text(path, json.dumps(result, indent=1))
+        world = world_record(self.world)
+        result.update(world)
+        write_json(path, result, indent=1)
         if save_predictions:
-            save(self.out / "predictions" / f"{method}-s{seed}" / f"{name}.npz", preds)
+            save(self.out / "predictions" / f"{method}-s{seed}" / f"{name}.npz", preds, world=world)
         return result
 
 
@@ -242,16 +246,16 @@ def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=Non
     if seeds < 1:
         raise ValueError(f"--seeds must be at least 1, got {seeds}")
     out = Path(out)
+    check_out_folder(out, "reproduce", "a reproduce folder")  # every input is checked before anything is made
+    world = Path(data_dir) if data_dir else out / "world"
+    if data_dir and not _world_ready(world):
+        raise ValueError(f"--data {world}: not a complete world store (needs train, val and {', '.join(COUNTERFACTUAL_SPLITS)})")
+    base_cfg = run_preset(preset, overrides)
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
-    world = Path(data_dir) if data_dir else out / "world"
     if not _world_ready(world):
-        if data_dir:
-            raise ValueError(f"--data {world}: not a complete world store (needs train, val and {', '.join(COUNTERFACTUAL_SPLITS)})")
         _log(f"generating the {preset} world in {world}", progress)
         generate_world(world, world_preset(preset), progress=progress)
-
-    base_cfg = run_preset(preset, overrides)
     evaluator = _Evaluator(out, world, progress)
     threads = torch.get_num_threads()
 
@@ -325,7 +329,7 @@ def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=Non
             "machine": f"{platform.machine()}, {torch.get_num_threads()} threads", "torch": torch.__version__,
             "wall_seconds": time.perf_counter() - started, "full": full, "closed_loop": closed_loop or full,
             "checkpoint": "last.pt (final)", "checkpoints": _scored_checkpoints(out, {**runs, **control, **cross_runs})}
-    atomic_write_text(out / "tables.json", json.dumps({**means, **extra, "std": stds, "meta": meta}, indent=1))
+    write_json(out / "tables.json", {**means, **extra, "std": stds, "meta": meta}, indent=1)
 
     figures = write_figures(out, world, runs, progress=progress)
     from causalvad.audit.figure import audit_figure  # heavy: Pillow, matplotlib
