@@ -100,6 +100,17 @@ def test_a_missing_or_partial_file_and_another_worlds_tokens_are_refused(world_p
     write_predictions(pred / "val.npz", [s.token for s in theirs], [s.ego_future for s in theirs])
     _audit(tmp_path, pred, world, pairs, status=1)
     assert "are not in split 'val'" in capsys.readouterr().err
+    # the same token names from a world that differs (its speeds): refused by the world fingerprint
+    twin = write_store(tmp_path / "twin", {"val": 8}, speed=lambda i: 9.0 + i)
+    twins = list(open_store(twin, "val"))
+    assert [s.token for s in twins] == [s.token for s in samples]
+    from causalvad.data.fingerprint import record_arrays, world_record
+
+    np.savez(pred / "val.npz", token=np.array([s.token for s in twins], dtype=np.str_),
+             plan=np.stack([s.ego_future for s in twins]).astype(np.float64), **record_arrays(world_record(twin)))
+    _audit(tmp_path, pred, world, pairs, status=1)
+    err = capsys.readouterr().err
+    assert "different worlds" in err and "predictions file" in err
     assert not (tmp_path / "audit.json").exists()  # nothing half-written
 
 
