@@ -37,11 +37,13 @@ def generate_shard(cfg: WorldConfig, split: str, shard: int, num_samples: int) -
     """The ``num_samples`` DrivingSamples of shard ``shard`` of ``split`` (the oracle world's
     latents for train/val when ``cfg.decorrelated``; see ``causalvad.world.oracle``)."""
     from causalvad.world.frames import build_frames  # heavy: scipy, shapely
+    from causalvad.world.oracle_exposure import exposure_scene  # heavy: scipy
     from causalvad.world.scenario import build_scene  # heavy: scipy
     from causalvad.world.simulate import SceneFailed, run_scene  # heavy: scipy, shapely
 
     oracle = bool(cfg.decorrelated) and split in TRAIN_SPLITS  # the suites keep their draws
     draw = oracle_latents if oracle else draw_latents
+    lend = oracle and cfg.oracle_mode == "exposure"  # see causalvad.world.oracle_exposure.exposure_scene
     split_id = SPLITS.index(split)
     samples = []
     scene_no = 0
@@ -51,8 +53,10 @@ def generate_shard(cfg: WorldConfig, split: str, shard: int, num_samples: int) -
             draw_seq, sensor_seq = seq.spawn(2)
             rng = np.random.default_rng(draw_seq)
             num_frames = int(rng.integers(cfg.min_frames, cfg.max_frames + 1))
-            latents = draw(rng, cfg, split, num_frames)
-            scene = build_scene(rng, cfg, latents)
+            if lend:  # the default scene's own cause agents on an independent map
+                scene = exposure_scene(rng, cfg, split, num_frames)
+            else:
+                scene = build_scene(rng, cfg, draw(rng, cfg, split, num_frames))
             try:
                 sim = run_scene(scene, cfg.collision_margin)
             except SceneFailed:

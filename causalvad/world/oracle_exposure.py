@@ -38,14 +38,16 @@ map correlate.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 
 import numpy as np
 
 from causalvad.world.config import TRAIN_SPLITS, WorldConfig
 from causalvad.world.latents import Latents, draw_latents
-from causalvad.world.roads import JUNCTION_HALF, junction_road
-from causalvad.world.scenario import FUTURE_S, HISTORY_S
+from causalvad.world.paths import Path
+from causalvad.world.roads import JUNCTION_HALF, LANE_WIDTH, junction_road
+from causalvad.world.scenario import FUTURE_S, HISTORY_S, Scene, build_scene, first_conflict
 
 JUNCTIONS = ("intersection", "t_junction")
 
@@ -116,3 +118,54 @@ def exposure_latents(rng: np.random.Generator, cfg: WorldConfig, split: str, num
         brake_at_anchor=brake_at_anchor and junction_m is not None,
         cross_at_anchor=cross_at_anchor and crosswalks_m is not None,
     )
+
+
+CAUSE_ROLES = ("lead", "cut_in", "jaywalker", "pedestrian")  # the agents the default scene lends the oracle's
+BLOCK_M = 12.0  # a map-draw vehicle this close (m, along the route, same lane) to a lent vehicle is dropped
+
+
+def exposure_scene(rng: np.random.Generator, cfg: WorldConfig, split: str, num_frames: int) -> Scene:
+    """One exposure-preserving oracle scene: ``exposure_latents`` laid out by ``build_scene``
+    on the map draw B, with its cause agents replaced by the default world's very agents.
+
+    The rng's state on entry is the default world's state before it draws this scene's
+    latents; a copy of it draws them again and lays out the default scene (the same scene the
+    default world simulates), whose lead, cut-in, jaywalker and route-crossing pedestrians are
+    moved onto B's route at the same arclength from the ego's start and the same lateral offset,
+    with their own speed schedules (``_lend_causes``). The ego starts at the default scene's
+    speed (it was set by that lead). Consumes exactly what ``exposure_latents`` and one
+    ``build_scene`` consume from ``rng``.
+    """
+    replay = copy.deepcopy(rng)  # the default world's stream: same latents, same layout draws
+    latents = exposure_latents(rng, cfg, split, num_frames)
+    scene = build_scene(rng, cfg, latents)
+    default = build_scene(replay, cfg, draw_latents(replay, cfg, split, num_frames))
+    return _lend_causes(scene, default)
+
+
+def _lend_causes(scene: Scene, default: Scene) -> Scene:
+    """``scene`` with its cause agents (``CAUSE_ROLES``) replaced by ``default``'s, moved from
+    ``default``'s route to ``scene``'s in route coordinates (arclength from the ego's start,
+    lateral offset); map-draw vehicles of the same lane within ``BLOCK_M`` of a lent one are
+    dropped, and the ego and its followers start at ``default``'s speed."""
+    shift = scene.s0 - default.s0
+    lent = []
+    for sp in default.specs:
+        if sp.role in ("lead", "cut_in"):  # on the route's lanes: the same arclength ahead of the ego
+            lent.append(dataclasses.replace(sp, path=scene.route, s0=sp.s0 + shift))
+        elif sp.role in ("jaywalker", "pedestrian"):
+            s_path, s_route = first_conflict(sp.path, default.route)
+            if s_path is None:  # walks a crosswalk off the route: it never crossed the ego's way
+                continue
+            _, d_ends = default.route.project(sp.path.points[[0, -1]])
+            ends, _ = scene.route.pose(np.full(2, s_route + shift), d_ends)  # across the route, where it crossed
+            lent.append(dataclasses.replace(sp, path=Path(ends, spacing=0.25)))
+    lanes = [(sp.group, round(sp.d0 / LANE_WIDTH), sp.s0) for sp in lent if sp.role in ("lead", "cut_in")]
+
+    def blocked(sp):
+        return sp.path is scene.route and any(
+            g == sp.group and lane == round(sp.d0 / LANE_WIDTH) and abs(s - sp.s0) < BLOCK_M for g, lane, s in lanes)
+
+    specs = [sp for sp in scene.specs if sp.role not in CAUSE_ROLES and not blocked(sp)]
+    followers = [dataclasses.replace(sp, v0=float(default.v0)) for sp in scene.followers]
+    return dataclasses.replace(scene, v0=float(default.v0), specs=specs + lent, followers=followers)

@@ -14,9 +14,10 @@ from causalvad.world.config import WorldConfig, world_preset
 from causalvad.world.generate import _meta_config, generate_world
 from causalvad.world.latents import draw_latents
 from causalvad.world.oracle import decorrelated_latents, latent_rates, oracle_latents
-from causalvad.world.oracle_exposure import exposure_latents
-from causalvad.world.scenario import build_scene
-from causalvad.world.stats import world_stats
+from causalvad.world.oracle_exposure import exposure_latents, exposure_scene
+from causalvad.world.scenario import build_scene, first_conflict
+from causalvad.world.exposure import presence
+from causalvad.world.stats import _read_split, world_stats
 
 CAUSE_FIELDS = ("pedestrians", "jaywalk", "lead_braking", "cut_in", "cones", "cruise", "equilibrium_start", "density", "weather")
 MAP_FIELDS = ("road_type", "maneuver", "arms", "midblock_crosswalk", "barriers", "construction_vehicle")
@@ -131,6 +132,76 @@ def test_oracle_keeps_exposure_on_a_small_world(small_worlds):
     # The total braking is kept, and the crosswalk correlate no longer carries the pedestrians.
     assert abs(oracle["expert_brakes"] - default["expert_brakes"]) <= 0.1 * default["expert_brakes"]
     assert oracle["crosswalk_no_ped_frames"] > default["crosswalk_no_ped_frames"]
+
+
+def _crossing_m(sp, scene):
+    """Arclength (m) from the ego's start where a pedestrian's path meets the route."""
+    return first_conflict(sp.path, scene.route)[1] - scene.s0
+
+
+def test_the_oracle_scene_lends_the_default_scenes_own_cause_agents():
+    cfg, lent = WorldConfig(), {"lead": 0, "cut_in": 0, "jaywalker": 0, "pedestrian": 0}
+    for seed in range(60):
+        rng, twin = np.random.default_rng(seed), np.random.default_rng(seed)
+        oracle = exposure_scene(rng, cfg, "train", 12)
+        default = build_scene(twin, cfg, draw_latents(twin, cfg, "train", 12))  # the default world's scene
+        check = np.random.default_rng(seed)  # the draws it consumes: the latents and one layout
+        build_scene(check, cfg, exposure_latents(check, cfg, "train", 12))
+        assert rng.random() == check.random()
+        assert oracle.latents.road_type == exposure_latents(np.random.default_rng(seed), cfg, "train", 12).road_type
+        assert oracle.v0 == default.v0  # the ego starts as behind the default scene's lead
+        for role in ("lead", "cut_in"):  # the same car, the same distance ahead of the ego, the same schedule
+            mine = [sp for sp in oracle.specs if sp.role == role]
+            theirs = [sp for sp in default.specs if sp.role == role]
+            assert len(mine) == len(theirs)
+            lent[role] += len(mine)
+            for a, b in zip(mine, theirs):
+                assert a.path is oracle.route and a.size == b.size and a.d0 == b.d0
+                assert a.s0 - oracle.s0 == pytest.approx(b.s0 - default.s0)
+                assert np.array_equal(a.v_des, b.v_des)
+        for role in ("jaywalker", "pedestrian"):  # crossing the route where, and when, they crossed it
+            mine = [sp for sp in oracle.specs if sp.role == role]
+            theirs = [sp for sp in default.specs if sp.role == role and first_conflict(sp.path, default.route)[0] is not None]
+            assert len(mine) == len(theirs)
+            lent[role] += len(mine)
+            for a, b in zip(mine, theirs):
+                assert _crossing_m(a, oracle) == pytest.approx(_crossing_m(b, default), abs=1.0)
+                assert np.array_equal(a.v_des, b.v_des) and a.s0 == b.s0
+        if default.latents.road_type in ("intersection", "t_junction") and oracle.latents.road_type == "straight":
+            assert not oracle.road.crosswalks or oracle.latents.midblock_crosswalk  # no paint came along
+    assert min(lent.values()) > 0, lent  # every kind of cause agent was lent at least once
+
+
+LENT = ("jaywalk", "lead_braking", "cut_in", "crossing_pedestrian")  # the causes the default scene lends
+# Of the default world's presence frames of LENT, on 300 train frames of the smoke config (seed
+# 0): the share that differ scene by scene (sum over scenes and causes of |oracle - default|)
+# is 4 / 42 lending the default scene's agents and 37 / 42 drawing their layout afresh on the
+# new map (the oracle before the lending; 34 / 61 at seed 1); crossing-pedestrian frames 42 -> 41.
+SCENE_TOLERANCE = 0.3
+TOTAL_TOLERANCE = 0.15
+
+
+def _presence_by_scene(root) -> dict:
+    data = _read_split(root, "train")
+    present, out = presence(data["context"]), {}
+    for cause in LENT:
+        for scene in np.array(data["scene"])[present[cause]]:
+            out[cause, scene] = out.get((cause, scene), 0) + 1
+    return out
+
+
+def test_oracle_keeps_each_scenes_exposure_on_a_small_world(tmp_path):
+    over = ["sensors=[raster]", "num_train=300", "num_val=10", "samples_per_shard=100"]
+    for name, extra in (("default", []), ("oracle", ["decorrelated=true"])):
+        generate_world(tmp_path / name, apply_overrides(world_preset("smoke"), over + extra), splits=["train"], progress=False, workers=1)
+    default, oracle = _presence_by_scene(tmp_path / "default"), _presence_by_scene(tmp_path / "oracle")
+    total = sum(default.values())
+    assert total >= 30, total  # enough cause frames for the tolerance to mean something
+    moved = sum(abs(default.get(k, 0) - oracle.get(k, 0)) for k in set(default) | set(oracle))
+    assert moved <= SCENE_TOLERANCE * total, (moved, total)
+    a, b = (world_stats(tmp_path / name)["train"] for name in ("default", "oracle"))
+    assert abs(b["crossing_pedestrian_frames"] - a["crossing_pedestrian_frames"]) <= TOTAL_TOLERANCE * a["crossing_pedestrian_frames"]
+    assert b["crosswalk_no_ped_frames"] > a["crosswalk_no_ped_frames"]  # the paint no longer brings the pedestrians
 
 
 def test_oracle_meta_records_the_mode():
