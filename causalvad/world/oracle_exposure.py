@@ -12,14 +12,14 @@ cause is learnable.
 How: two default draws from the same rng, ``draw_latents`` under the configured knobs.
 
 * A, the *causes*: the scene's first draw, the very latents the default world draws for this
-  scene (same seed, same shard, same scene number: common random numbers, so the two worlds'
-  exposures differ by little more than the layouts' noise). From A: pedestrians, jaywalker,
+  scene (same seed, same shard, same scene number: common random numbers; ``exposure_scene``
+  below carries them on to the layout of A's cause agents). From A: pedestrians, jaywalker,
   lead braking, cut-in, cones, and the scene's dynamics (density, weather, cruise, equilibrium
   start, so ego inertia is as in the default world).
 * B, the *map*: road type, manoeuvre, arms, mid-block crosswalk; barriers and their
   construction vehicle (a correlate of cones, placed apart: ``coupled=False``); and crossing
   traffic, which needs B's junction (physics, not confounding: drawn with the road at the
-  default world's rate given a junction, so its exposure is kept too).
+  default world's rate given a junction, so its rate is kept, though not scene by scene).
 
 A's causes keep their timing without their correlate, through virtual anchors: where A's road
 had its junction centre and its crosswalks, in metres along its route from the ego's start,
@@ -29,6 +29,45 @@ laid out as ``build_scene`` lays out A's road (``Latents.anchor_junction_m``,
 (``brake_at_anchor``), and pedestrians A sent across its crosswalks cross B's route at those
 distances (``cross_at_anchor``, ``scenario._cross_at_anchor``): no junction and no paint travel
 with them.
+
+The scene (``exposure_scene``, what ``generate`` lays out): A + B's latents on B's map, with
+their cause agents replaced by the *default scene's own*. A copy of the rng from before the draws
+re-draws A and lays out the default world's very scene; its lead (braking or not), cut-in,
+jaywalker and the pedestrians crossing its route are moved onto B's route at the same arclength
+from the ego's start and the same lateral offset, with their own speed schedules, and the ego
+starts at that scene's speed. Why: A's latents alone left the layout (when a jaywalker steps out
+and how far ahead, when a cut-in comes) to a fresh draw on B's road, so a cause met in 7 scenes
+(the jaywalker on nano train) kept its rate but not its frames. The anchors above stay what the
+latents say (the pairs of ``world.pairs`` lay them out without the lending); a lent agent is
+where the default scene had it, which is where its anchor points up to that scene's layout draw.
+
+Exposure, measured (nano world, seed 0, train, 8,000 frames, 550 scenes; ``causalvad generate
+--out O --preset nano --splits train --workers 1 decorrelated=true``, then ``causalvad
+world-stats NANO --compare O``). Exposure is ``<cause>_brakes`` of ``world.exposure`` (the expert
+brakes with the cause present); ``_alone`` counts the same with no other cause present. Default
+world -> fresh-layout oracle -> this oracle, brakes (alone):
+
+  jaywalk               34 (34) ->  23 (23) ->  35 (35)     noise 43 % / 55 % / 15 %
+  lead_braking          42 (36) ->  45 (38) ->  49 (40)     noise 31 % / 39 % / 17 %
+  cut_in                26 (26) ->  32 (30) ->  19 (19)     noise 38 % / 42 % / 18 %
+  crossing_traffic     166 (77) -> 120 (88) -> 117 (86)     noise 17 % / 21 % / 20 %
+  crossing_pedestrian  857 (762) -> 776 (739) -> 809 (769)  noise  7 % /  7 % /  3 %
+
+Noise: one standard deviation, as a share of the default count, from a bootstrap over the 550
+scenes (2,000 resamples): of the default world's count (what two worlds of different seeds
+differ by, times about 1.4), then of the oracle - default difference resampling the scenes
+paired (common random numbers), for each oracle. So: the jaywalker and crossing pedestrians are
+kept within 10 % (pedestrians alone +1 %); the braking lead (+17 %) and the cut-in (-27 %) are
+within 1.5 paired standard deviations of an 8-16-scene count: the default scene's car, on a new
+road, meets an ego that slows for that road's turns (a cut-in timed before the old junction
+arrives while the ego already brakes for the new turn), and a lead that slows for a turn counts
+as a braking lead. Crossing traffic is B's own draw (it needs B's junction: 90 -> 82 scenes), so
+its count moves by a fresh draw's noise, and its brakes-present count also loses the default
+world's pedestrians crossing at the same junction's crosswalks (present - alone: 89 -> 31
+frames): that co-occurrence is carried by the junction's paint, a map correlate this oracle
+removes, so for crossing traffic the alone count (+12 %) is the one kept. The correlates are
+gone: P(pedestrian | crosswalk) 0.774 -> 0.392 against 0.061 -> 0.413 without one, P(cones |
+barriers) 1.000 -> 0.000.
 
 What stays correlated, on purpose: crossing traffic with junctions (it needs one); pedestrians
 on B's real crosswalks only by chance (independent placement); turns with junctions and curves
@@ -47,7 +86,13 @@ from causalvad.world.config import TRAIN_SPLITS, WorldConfig
 from causalvad.world.latents import Latents, draw_latents
 from causalvad.world.paths import Path
 from causalvad.world.roads import JUNCTION_HALF, LANE_WIDTH, junction_road
-from causalvad.world.scenario import FUTURE_S, HISTORY_S, Scene, build_scene, first_conflict
+from causalvad.world.scenario import (
+    FUTURE_S,
+    HISTORY_S,
+    Scene,
+    build_scene,
+    first_conflict,
+)
 
 JUNCTIONS = ("intersection", "t_junction")
 

@@ -11,12 +11,12 @@ import pytest
 
 from causalvad.config import ConfigError, apply_overrides
 from causalvad.world.config import WorldConfig, world_preset
+from causalvad.world.exposure import presence
 from causalvad.world.generate import _meta_config, generate_world
 from causalvad.world.latents import draw_latents
 from causalvad.world.oracle import decorrelated_latents, latent_rates, oracle_latents
 from causalvad.world.oracle_exposure import exposure_latents, exposure_scene
 from causalvad.world.scenario import build_scene, first_conflict
-from causalvad.world.exposure import presence
 from causalvad.world.stats import _read_split, world_stats
 
 CAUSE_FIELDS = ("pedestrians", "jaywalk", "lead_braking", "cut_in", "cones", "cruise", "equilibrium_start", "density", "weather")
