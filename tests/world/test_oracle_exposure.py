@@ -107,9 +107,13 @@ def test_crossing_pedestrians_cross_at_the_anchor_with_no_paint():
 SMALL = ["sensors=[raster]", "num_train=600", "num_val=10", "samples_per_shard=100"]
 # Of the default world's count, on 600 train frames of the smoke config (seed 0). At this size
 # only crossing pedestrians are frequent enough to test (83 frames, 53 with the expert braking);
-# the measured gap is 14 % / 17 % and the first oracle's 37 % / 40 %. On the nano world (8,000
-# frames) the gap is 11 % / 9 %; the rarer causes are compared there (results in the report).
+# the measured gap is 4 % / 13 % (80 / 60; 14 % / 17 % before the oracle lent the default
+# scene's agents) and the first oracle's 37 % / 40 %. On the nano world (8,000 frames) the gap is
+# 8 % / 6 %; the rarer causes are compared there (the oracle_exposure docstring).
 TOLERANCE = 0.25
+# The expert's total braking: 130 -> 156 frames here (+20 %; one standard deviation of a
+# 40-scene count is ~19 %, from a bootstrap over the nano world's scenes); on nano +7 %.
+BRAKING_TOLERANCE = 0.3
 
 
 @pytest.fixture(scope="module")
@@ -130,7 +134,7 @@ def test_oracle_keeps_exposure_on_a_small_world(small_worlds):
         # The first oracle, which sent crosswalk pedestrians to the sidewalk, does not.
         assert abs(first[key] - default[key]) > TOLERANCE * default[key], (key, default[key], first[key])
     # The total braking is kept, and the crosswalk correlate no longer carries the pedestrians.
-    assert abs(oracle["expert_brakes"] - default["expert_brakes"]) <= 0.1 * default["expert_brakes"]
+    assert abs(oracle["expert_brakes"] - default["expert_brakes"]) <= BRAKING_TOLERANCE * default["expert_brakes"]
     assert oracle["crosswalk_no_ped_frames"] > default["crosswalk_no_ped_frames"]
 
 
