@@ -85,6 +85,15 @@ def _cmd_predict(args) -> int:
     return 0
 
 
+def evaluate_header(result: dict, split: str) -> str:
+    """The first printed line of `evaluate`: source, split, what was perturbed (if anything), frames."""
+    changed = [f"{name} {result[key]}" for key, name in (("perturb", "perturbed"), ("context_noise", "context noise"))
+               if result.get(key)]
+    condition = f", {', '.join(changed)}" if changed else ", clean inputs"
+    return (f"{result['source']} on {split}{condition} ({result['num_frames']} frames, protocol {result['protocol']}, "
+            f"collision {result['planning']['collision_method']}):")
+
+
 def _cmd_evaluate(args) -> int:
     from causalvad.eval.evaluate import evaluate  # heavy: torch
 
@@ -97,7 +106,7 @@ def _cmd_evaluate(args) -> int:
     if args.out:
         atomic_write_text(args.out, text)
     planning = result["planning"]
-    print(f"{result['source']} on {args.split} ({result['num_frames']} frames, protocol {result['protocol']}, collision {planning['collision_method']}):")
+    print(evaluate_header(result, args.split))
     if result.get("checkpoint"):
         scored = result["checkpoint"]
         print(f"  checkpoint    {scored['file']} ({scored['chosen']}, step {scored['step']})")

@@ -205,10 +205,10 @@ def closed_loop_lines(tables: dict) -> list[str]:
     lines = ["## Closed loop (split: val, non-reactive agents, 2 Hz re-planning)", "",
              f"{meta['routes']} routes of 20–40 s per planner and seed (`causalvad drive`); PDMS = NC × DAC × (5·TTC + 5·EP + 2·C) / 12 "
              "on key frames every 2 s (4 s open-loop rollouts, the expert as reference); DS = 100 × RC × Π penalties; "
-             "SR: routes completed without infraction. Cells: mean ± std over seeds.", "",
-             "| | PDMS | NC | DAC | TTC | EP | C | DS | RC | SR (%) |", "|---|---|---|---|---|---|---|---|---|---|"]
+             "RC: route completed (%); SR: routes completed without infraction (%). Cells: mean ± std over seeds.", "",
+             "| | PDMS | NC | DAC | TTC | EP | C | DS | RC (%) | SR (%) |", "|---|---|---|---|---|---|---|---|---|---|"]
     for name, row in tables["closed_loop"].items():
-        cells = [_f(row[k], 3) for k in PDMS_KEYS] + [_f(row["driving_score"], 1), _f(row["route_completion"], 3),
+        cells = [_f(row[k], 3) for k in PDMS_KEYS] + [_f(row["driving_score"], 1), _f(row["route_completion"], 1, 100.0),
                                                        _f(row["success_rate"], 1, 100.0)]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines += ["", f"Ability success rates (%) and the inertia test ({meta['inertia_routes']} routes: the ego stands behind "
@@ -234,7 +234,7 @@ def closed_loop_lines(tables: dict) -> list[str]:
     return lines
 
 
-PAIRED_COLUMNS = (("driving_score", "Δ DS", 1.0, 1), ("route_completion", "Δ RC", 1.0, 3), ("success_rate", "Δ SR (%)", 100.0, 1),
+PAIRED_COLUMNS = (("driving_score", "Δ DS", 1.0, 1), ("route_completion", "Δ RC (%)", 100.0, 1), ("success_rate", "Δ SR (%)", 100.0, 1),
                   ("collisions_per_route", "Δ at-fault collisions per route", 1.0, 2), ("pdms", "Δ PDMS", 1.0, 3))
 
 

@@ -20,10 +20,15 @@ seeds. With one seed per planner the interval holds no training noise: it says h
 routes could move the number, not the training.
 
 Metrics, as the closed-loop tables report them:
-* ``driving_score`` (0..100), ``route_completion``, ``success_rate``: means over routes;
+* ``driving_score`` (0..100), ``route_completion``, ``success_rate``: means over routes
+  (stored as fractions; RC and SR printed in %, DS as it is, as every closed-loop table prints them);
 * ``collisions_per_route``: pedestrian, vehicle and static-object collisions per route;
 * ``pdms`` and its sub-scores: the mean over every scored key frame (NAVSIM averages frames), so
   each route weighs by its frame count.
+
+A difference is starred only where its interval excludes 0 **and** the comparison holds at least
+``MIN_STAR_ROUTES`` routes with a non-degenerate interval: over a handful of routes the
+bootstrap has few distinct resamples and an interval that excludes 0 says little.
 """
 
 from __future__ import annotations
@@ -40,6 +45,9 @@ ROUTE_KEYS = ("split", "world_seed", "reactive", "replan_hz", "pdms_every_s")
 ROUTE_METRICS = ("driving_score", "route_completion", "success_rate", "collisions_per_route")
 PDMS_METRICS = ("pdms", "nc", "dac", "ttc", "ep", "comfort")
 COLLISIONS = ("collision_pedestrian", "collision_vehicle", "collision_static")
+MIN_STAR_ROUTES = 10  # below it no difference is starred: 2 routes have 3 distinct resamples
+# printed scale and digits per metric: one unit per metric in every closed-loop printout
+DISPLAY = {"driving_score": (1.0, 1, ""), "route_completion": (100.0, 1, " (%)"), "success_rate": (100.0, 1, " (%)")}
 
 
 def load_drive(path) -> dict:
@@ -159,37 +167,45 @@ def _cell(c: dict, scale: float, digits: int) -> str:
     return text if lo is None else f"{text} [{lo * scale:.{digits}f}, {hi * scale:.{digits}f}]"
 
 
+def starrable(routes: int) -> bool:
+    """Whether a comparison over ``routes`` routes may star a difference (``MIN_STAR_ROUTES``)."""
+    return int(routes) >= MIN_STAR_ROUTES
+
+
 def difference_text(c: dict, scale: float, digits: int, mark: bool = True) -> str:
-    """'+1.2 [+0.3, +2.0] *' for a difference {'value', 'ci'} ('*': the interval excludes 0)."""
+    """'+1.2 [+0.3, +2.0] *' for a difference {'value', 'ci'} ('*': the interval excludes 0 and
+    is not degenerate, i.e. its ends differ)."""
     lo, hi = c["ci"]
     text = f"{c['value'] * scale:+.{digits}f}"
     if lo is None:
         return text
-    star = " *" if mark and (lo > 0 or hi < 0) else ""
+    star = " *" if mark and (lo > 0 or hi < 0) and hi > lo else ""
     return f"{text} [{lo * scale:+.{digits}f}, {hi * scale:+.{digits}f}]{star}"
 
 
 def format_drive_comparison(result: dict) -> str:
     """One line per metric: every planner's value [95 % interval]; the others' difference to the
-    reference [interval], '*' where it excludes 0."""
-    scale = {"success_rate": (100.0, 1), "driving_score": (1.0, 1)}
+    reference [interval], '*' where it excludes 0 (never below ``MIN_STAR_ROUTES`` routes: the
+    header says so). RC and SR in %, DS 0..100 (``DISPLAY``)."""
     names = list(result["planners"])
     seeds = ", ".join(f"{n}: {p['seeds']}" + (f" (perturb {p['perturb'][0]})" if any(p.get("perturb", [])) else "")
                       for n, p in result["planners"].items())
+    mark = starrable(result["routes"])
+    stars = ("* where the interval excludes 0" if mark else
+             f"no difference starred: {result['routes']} route(s), a star needs at least {MIN_STAR_ROUTES}")
     lines = [f"{result['routes']} routes, paired; seeds {seeds}; 95 % intervals ({result['bootstrap']} bootstrap replicates, "
-             f"routes shared, seeds per planner); differences to {result['reference']}, * where the interval excludes 0"]
+             f"routes shared, seeds per planner); differences to {result['reference']}, {stars}"]
     for metric in ROUTE_METRICS + PDMS_METRICS:
         cells = []
         for name in names:
             cell = result["planners"][name]["metrics"].get(metric)
             if cell is None:
                 continue
-            s, d = scale.get(metric, (1.0, 3))
+            s, d, unit = DISPLAY.get(metric, (1.0, 3, ""))
             text = f"{name} {_cell(cell, s, d)}"
             if "difference" in cell:
-                text += f" (Δ {difference_text(cell['difference'], s, d)})"
+                text += f" (Δ {difference_text(cell['difference'], s, d, mark=mark)})"
             cells.append(text)
         if cells:
-            unit = " (%)" if metric == "success_rate" else ""
             lines.append(f"  {metric}{unit}: " + "; ".join(cells))
     return "\n".join(lines)

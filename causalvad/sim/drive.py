@@ -147,21 +147,24 @@ def write_drive_json(path, result: dict) -> None:
 
 
 def format_drive(result: dict) -> str:
-    """The printed summary of one DRIVE.json (the world's closed loop or highway-env's)."""
+    """The printed summary of one DRIVE.json (the world's closed loop or highway-env's): DS on
+    0..100, RC, SR and every other rate in % (DRIVE.json stores them as fractions)."""
     d, p = result["driving"], result["pdms"]
     lines = [f"closed loop: {result['planner']} on {result['split']} ({d['num_routes']} routes, "
              f"{'reactive' if result['reactive'] else 'non-reactive'}, perturb {result['perturb']}"
              + (", rules {} / PDMS {}".format(*profile_names(result)) if "profile" in result else "") + ")",
-             f"  DS {d['driving_score']:.2f}  RC {d['route_completion']:.3f}  SR {d['success_rate']:.3f}  "
+             f"  DS {d['driving_score']:.1f}  RC {100 * d['route_completion']:.1f} %  SR {100 * d['success_rate']:.1f} %  "
              f"infractions/route " + ", ".join(f"{k} {v:.2f}" for k, v in d["infractions_per_route"].items() if v)]
     if p.get("num_frames"):
         lines.append(f"  PDMS {p['pdms']:.4f}  NC {p['nc']:.3f}  DAC {p['dac']:.3f}  TTC {p['ttc']:.3f}  EP {p['ep']:.3f}  "
                      f"C {p['comfort']:.3f}  ({p['num_frames']} frames)")
     abilities = {k: v for k, v in d.get("abilities", {}).items() if v["num_routes"]}
     if abilities:
-        lines.append("  ability success: " + ", ".join(f"{k} {v['success_rate']:.2f} ({v['num_routes']})" for k, v in abilities.items()))
+        lines.append("  ability success (%): " + ", ".join(f"{k} {100 * v['success_rate']:.1f} ({v['num_routes']} routes)"
+                                                         for k, v in abilities.items()))
     if "inertia" in result:
         i = result["inertia"]
-        lines.append(f"  inertia: started within 3 s {i['start_rate']:.2f} of {i['num_routes']} routes, "
-                     f"false starts (off before the lead) {i['false_start_rate']:.2f}, mean time to start {i['mean_time_to_start_s']}")
+        lines.append(f"  inertia: started within 3 s {100 * i['start_rate']:.1f} % of {i['num_routes']} routes, "
+                     f"false starts (off before the lead) {100 * i['false_start_rate']:.1f} %, "
+                     f"mean time to start {i['mean_time_to_start_s']} s")
     return "\n".join(lines)

@@ -77,6 +77,15 @@ def test_constant_velocity_baseline_is_exact_on_a_constant_speed_store(store_dir
     assert result["planning"]["L2"]["avg"] == pytest.approx(0.0, abs=1e-6)
 
 
+def test_a_perturbed_evaluation_says_so_in_its_header(store_dir, capsys):
+    assert main(["evaluate", "--data", str(store_dir), "--split", "val", "--checkpoint", "constant-velocity", "--quiet"]) == 0
+    assert "constant-velocity on val, clean inputs (" in capsys.readouterr().out
+    assert main(["evaluate", "--data", str(store_dir), "--split", "val", "--checkpoint", "constant-velocity", "--quiet",
+                 "--perturb", "ego_velocity=0.5"]) == 0
+    head = capsys.readouterr().out.splitlines()[0]
+    assert "on val, perturbed ego_velocity=0.5 (" in head and "clean" not in head
+
+
 def test_bad_predictions_file_is_named(store_dir, tmp_path, capsys):
     bad = tmp_path / "bad.npz"
     bad.write_bytes(b"not a zip")

@@ -171,3 +171,23 @@ def test_perturbed_drives_are_judged_on_the_zero_shot_claim_or_on_none(tmp_path,
                  f"New={files['half']}", "--claims-of", "New", "--bootstrap", "50", "--out", str(out)]) == 0
     assert "no paper claim for New against VAD" in capsys.readouterr().out
     assert "verdicts" not in json.loads(out.read_text())
+
+
+def test_rc_and_sr_print_in_percent_and_few_routes_are_never_starred(tmp_path):
+    ref, new = _pair(tmp_path)
+    text = format_drive_comparison(compare_drives({"VAD": [ref], "New": [new]}, reference="VAD", n_boot=300))
+    assert "route_completion (%): VAD 56.7" in text  # (1.0 + 0.5 + 0.2) / 3 as a percentage
+    assert "success_rate (%): VAD 33.3" in text
+    assert "driving_score: VAD 56.7" in text  # DS stays on 0..100
+    assert "no difference starred: 3 route(s), a star needs at least 10" in text and " *" not in text
+
+
+def test_a_clear_gain_over_enough_routes_is_starred(tmp_path):
+    ref = _drive(tmp_path, "ref.json", [_route(f"r{i}", 40.0 + i, 0.5, False) for i in range(12)])
+    new = _drive(tmp_path, "new.json", [_route(f"r{i}", 80.0 + 2 * i, 1.0, True) for i in range(12)])
+    text = format_drive_comparison(compare_drives({"VAD": [ref], "New": [new]}, reference="VAD", n_boot=300))
+    assert "* where the interval excludes 0" in text
+    ds = next(line for line in text.splitlines() if line.strip().startswith("driving_score"))
+    assert ds.endswith("] *)")  # gains 40..51 over 12 routes
+    rc = next(line for line in text.splitlines() if line.strip().startswith("route_completion"))
+    assert rc.endswith("(Δ +50.0 [+50.0, +50.0])")  # every route gains 50 %: a degenerate interval, no star

@@ -39,3 +39,17 @@ def test_aggregate_and_abilities():
     assert out["abilities"]["turning"] == {"num_routes": 2, "success_rate": 0.5}
     assert out["abilities"]["merging"]["success_rate"] == 0.0
     assert out["abilities"]["give_way"] == {"num_routes": 0, "success_rate": None}
+
+
+def test_the_drive_summary_prints_ds_on_100_and_rc_sr_in_percent():
+    from causalvad.sim.drive import format_drive
+
+    driving = {"num_routes": 4, "driving_score": 62.5, "route_completion": 0.8125, "success_rate": 0.25,
+               "infractions_per_route": {"collision_vehicle": 0.5},
+               "abilities": {"turning": {"num_routes": 2, "success_rate": 0.5}}}
+    text = format_drive({"planner": "VAD", "split": "val", "reactive": False, "perturb": None, "driving": driving,
+                         "pdms": {"num_frames": 0},
+                         "inertia": {"start_rate": 0.75, "false_start_rate": 0.0, "num_routes": 4, "mean_time_to_start_s": 1.2}})
+    assert "DS 62.5  RC 81.2 %  SR 25.0 %" in text
+    assert "ability success (%): turning 50.0 (2 routes)" in text
+    assert "started within 3 s 75.0 % of 4 routes" in text

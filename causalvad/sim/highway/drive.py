@@ -103,6 +103,7 @@ def run_highway_drive(world, env_id: str, planner_spec: str, data_dir=None, epis
 
 def format_highway(result: dict) -> str:
     h = result["highway"]
-    return (f"  highway-env {h['env']}: collision {h['collision_rate']:.2f}  arrival {h['arrival_rate']:.2f}  "
-            f"progress {h['mean_progress_m']:.1f} m  off-road {h['off_road_rate']:.2f}  SR {h['success_rate']:.2f}  "
+    """The highway-env line: rates in %, DS on 0..100, as the highway table prints them."""
+    return (f"  highway-env {h['env']}: collision {100 * h['collision_rate']:.1f} %  arrival {100 * h['arrival_rate']:.1f} %  "
+            f"progress {h['mean_progress_m']:.1f} m  off-road {100 * h['off_road_rate']:.1f} %  SR {100 * h['success_rate']:.1f} %  "
             f"DS {h['driving_score']:.1f}  ({h['episodes']} episodes, seeds {h['seeds'][0]}..{h['seeds'][-1]})")
