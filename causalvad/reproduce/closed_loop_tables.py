@@ -2,8 +2,8 @@
 paper's zero-shot table on a shifted world.
 
 Per (planner, seed), one cached file ``OUT/drive/{planner}-s{seed}.json`` (written atomically;
-an existing file with the same spec, routes, world and shift is reused, so an interrupted run
-resumes), holding:
+an existing file with the same spec, routes, world, shift and the same driving and PDMS rules
+(``sim.profile``) is reused, so an interrupted run resumes), holding:
 
 * ``closed_loop``: ``sim.drive.run_drive`` on the default world's ``val`` routes 0..routes-1
   (non-reactive, 2 Hz re-planning, PDMS every 2 s): DS / RC / SR, infractions, abilities, PDMS
@@ -37,6 +37,7 @@ import numpy as np
 from causalvad.atomic import atomic_write_text
 from causalvad.eval.verdicts import CLOSED_LOOP_CLAIMS, claim_verdicts
 from causalvad.sim.compare import as_comparison, compare_loaded, difference_text
+from causalvad.sim.profile import driving_rules, pdms_rules, profile_record
 
 SHIFT = {"ego_inertia": 0.0, "straight_bias": 0.0, "intersection_decel": 0.0, "co_occurrence": 0.0, "map_inertia": 0.0,
          "raster_noise": 0.06, "raster_dropout": 0.05}
@@ -67,9 +68,10 @@ def shifted_world(world, shift: dict | None = None):
 
 
 def drive_planner(world_dir: Path, spec: str, seed: int, routes: int, inertia_routes: int, shift: dict | None = None,
-                  batch: int = 8, progress: bool = False, cache_dir=None) -> dict:
+                  batch: int = 8, progress: bool = False, cache_dir=None, label: str | None = None) -> dict:
     """Everything one cached file holds (see the module doc) for ``spec`` at ``seed``;
-    ``cache_dir``: where ego-mlp caches its weights if the world store is read-only."""
+    ``cache_dir``: where ego-mlp caches its weights if the world store is read-only; ``label``:
+    the progress bar's name of the planner (e.g. 'VAD-s0')."""
     from causalvad.sim.drive import round_floats, run_drive  # heavy: scipy, shapely
     from causalvad.sim.inertia import run_inertia  # heavy: scipy, shapely
     from causalvad.sim.pdms import aggregate_pdms  # heavy: scipy, shapely
@@ -83,7 +85,7 @@ def drive_planner(world_dir: Path, spec: str, seed: int, routes: int, inertia_ro
     if spec == "ego-mlp":
         fit_ego_mlp(world_dir, seed, cache_dir=cache_dir)  # kept when the metrics stage fitted it already
     planner, record = make_planner(spec, world_dir, None, seed=seed, cache_dir=cache_dir)
-    closed = run_drive(world, "val", planner, routes=routes, batch=batch, progress=progress)
+    closed = run_drive(world, "val", planner, routes=routes, batch=batch, progress=progress, label=label or Path(spec).name)
     closed["planner"], closed["planner_record"] = spec, record
     inertia = run_inertia(world, planner, routes=inertia_routes, batch=batch)
     shifted = shifted_world(world, shift)
@@ -96,10 +98,26 @@ def drive_planner(world_dir: Path, spec: str, seed: int, routes: int, inertia_ro
                          "closed_loop": closed, "inertia": inertia, "zero_shot": zero_shot})
 
 
-def _matches(cached: dict, spec: str, routes: int, inertia_routes: int, world: Path, shift: dict | None) -> bool:
+def current_profile() -> dict:
+    """The driving and PDMS rules a drive is scored under now (``sim.profile``'s defaults), as
+    DRIVE.json records them (``profile_record``, floats rounded as the cache stores them)."""
+    from causalvad.sim.drive import round_floats  # heavy: scipy, shapely
+
+    return json.loads(json.dumps(round_floats(profile_record(driving_rules(), pdms_rules()))))
+
+
+def _matches(cached: dict, spec: str, routes: int, inertia_routes: int, world: Path, shift: dict | None,
+             profile: dict | None = None) -> bool:
+    """Whether a cached file was made with these settings and under the same driving and PDMS
+    rules (``profile``, default ``current_profile()``: every field of both, so a rule that changed
+    since, or a file from before profiles, is recomputed)."""
     want = {"version": VERSION, "spec": spec, "routes": routes, "inertia_routes": inertia_routes, "world": str(world),
             "shift": SHIFT if shift is None else shift}
-    return all(cached.get(k) == v for k, v in want.items())
+    if not all(cached.get(k) == v for k, v in want.items()):
+        return False
+    closed = cached.get("closed_loop")
+    recorded = closed.get("profile") if isinstance(closed, dict) else None
+    return recorded == (current_profile() if profile is None else profile)
 
 
 def drive_path(out: Path, name: str, seed: int) -> Path:
@@ -122,7 +140,8 @@ def cached_drive(out: Path, name: str, seed: int, spec: str, world: Path, routes
             print(f"[closed loop] {path}: made for other settings; recomputing", flush=True)
     if progress:
         print(f"[closed loop] driving {name} (seed {seed}, {spec}) on {routes} routes", flush=True)
-    result = drive_planner(world, spec, seed, routes, inertia_routes, shift, batch=batch, progress=progress, cache_dir=out)
+    result = drive_planner(world, spec, seed, routes, inertia_routes, shift, batch=batch, progress=progress, cache_dir=out,
+                           label=f"{name}-s{seed}")
     atomic_write_text(path, json.dumps(result, indent=1, sort_keys=True, ensure_ascii=False) + "\n")
     return result
 

@@ -46,6 +46,18 @@ def round_floats(x):
     return x
 
 
+def progress_label(planner_spec) -> str:
+    """A planner's name for a progress bar: a spec's last path part ('runs/vad-s0' -> 'vad-s0',
+    'ego-mlp' as it is), an object's ``label`` or ``spec`` attribute, else its class name."""
+    if isinstance(planner_spec, (str, Path)):
+        return Path(str(planner_spec).rstrip("/")).name or str(planner_spec)
+    for attr in ("label", "spec"):
+        value = getattr(planner_spec, attr, None)
+        if isinstance(value, (str, Path)) and str(value):
+            return progress_label(str(value))
+    return type(planner_spec).__name__
+
+
 def drive_route(env, planner, route) -> dict:
     """Drive one route closed loop, one planner call per step (the serial path) -> its record;
     the env keeps its history for a video."""
@@ -64,7 +76,8 @@ def drive_route(env, planner, route) -> dict:
 def run_drive(world, split: str, planner_spec, data_dir=None, routes: int = 10, reactive: bool = False,
               perturb: dict | None = None, replan_hz: float = 2.0, pdms_every_s: float = 2.0, first_route: int = 0,
               video: int = 0, video_dir=None, progress: bool = False, duration_s=None, seed: int = 0,
-              batch: int = 8, planner_batch: int | None = None, workers: int = 1, profile=None, pdms_profile=None) -> dict:
+              batch: int = 8, planner_batch: int | None = None, workers: int = 1, profile=None, pdms_profile=None,
+              label: str | None = None) -> dict:
     """Everything DRIVE.json holds (see the module doc).
 
     ``profile``: the driving rules (``profile.DrivingRules`` or a preset name: bench2drive, the
@@ -77,6 +90,7 @@ def run_drive(world, split: str, planner_spec, data_dir=None, routes: int = 10, 
     forward (default ``planners.PLANNER_BATCH`` = 1: every query alone, the serial path). It is
     recorded, since a learned planner's plans differ in the last float bits between sizes.
     ``workers`` > 1: routes sharded over that many processes (``sim.workers``; a spec only).
+    ``label``: the planner's name on the progress bar (default ``progress_label``).
     """
     from causalvad.sim.planners import PLANNER_BATCH, make_planner  # heavy: torch
     from causalvad.sim.vector import drive_many  # heavy: torch
@@ -97,7 +111,7 @@ def run_drive(world, split: str, planner_spec, data_dir=None, routes: int = 10, 
         planner, record, name = planner_spec, {"object": type(planner_spec).__name__}, type(planner_spec).__name__
     bar = None
     if progress:
-        bar = tqdm(total=routes, desc=f"drive {name} on {split}", unit="route")
+        bar = tqdm(total=routes, desc=f"drive {label or progress_label(planner_spec)} on {split}", unit="route")
     videos: dict[int, str] = {}
 
     def on_done(position, env, rec):

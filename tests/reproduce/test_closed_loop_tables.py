@@ -135,3 +135,21 @@ def test_paired_differences_and_claim_verdicts_from_the_cache(tables, world_dir,
     cache_only = clt.closed_loop_tables(out, world_dir, planners, routes=2, seeds=2, progress=False, inertia_routes=2,
                                         reference=None, claims_of="Always brake")
     assert "paired" not in cache_only and "verdicts" not in cache_only
+
+
+def test_a_cached_drive_is_reused_only_under_the_same_driving_and_pdms_rules(tables, world_dir):
+    from causalvad.sim.profile import driving_rules, pdms_rules, profile_record
+
+    out, _, _ = tables
+    cached = json.loads((out / "drive" / "constant-velocity-s0.json").read_text())
+    args = ("constant-velocity", 2, 2, world_dir.resolve(), None)
+    assert clt._matches(cached, *args)  # the tables' own file, under today's default rules
+    legacy = json.loads(json.dumps(profile_record(driving_rules("legacy"), pdms_rules("navsim-v1"))))
+    box = json.loads(json.dumps(profile_record(driving_rules(), pdms_rules("navsim-v1-box"))))
+    assert not clt._matches(cached, *args, profile=legacy)  # other driving rules
+    assert not clt._matches(cached, *args, profile=box)  # other PDMS rules
+    before = {**cached, "closed_loop": {k: v for k, v in cached["closed_loop"].items() if k != "profile"}}
+    assert not clt._matches(before, *args)  # a file from before profiles
+    changed = json.loads(json.dumps(cached))
+    changed["closed_loop"]["profile"]["driving"]["blocked_s"] += 1.0  # one rule's value moved
+    assert not clt._matches(changed, *args)

@@ -172,3 +172,15 @@ def test_observation_matches_the_world_frame_builder(raster_world):
         for name in ("ego_status", "can_bus", "ego_history", "ego_pose", "boxes", "velocities", "labels", "map_polylines", "map_labels"):
             np.testing.assert_allclose(getattr(ours, name), getattr(ref, name), atol=1e-9, err_msg=name)
         assert ours.raster.shape == ref.raster.shape
+
+
+def test_the_progress_bar_names_the_planner_not_its_class(raster_world, capsys):
+    from causalvad.sim.drive import progress_label, run_drive
+    from causalvad.sim.planners import make_planner
+
+    assert progress_label("runs/vad-s0/") == "vad-s0" and progress_label("ego-mlp") == "ego-mlp"
+    planner, _ = make_planner("constant-velocity", None)
+    assert progress_label(planner) == type(planner).__name__  # an object with no name of its own
+    run_drive(raster_world, "val", planner, routes=1, duration_s=5.0, pdms_every_s=0.0, progress=True, label="VAD-s0")
+    err = capsys.readouterr().err
+    assert "drive VAD-s0 on val" in err and type(planner).__name__ not in err

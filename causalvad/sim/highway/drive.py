@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from causalvad.sim.drive import round_floats
+from causalvad.sim.drive import progress_label, round_floats
 from causalvad.sim.driving_score import aggregate
 from causalvad.sim.highway import HIGHWAY_ENV_VERSION
 from causalvad.sim.highway.episode import HighwayEpisode
@@ -85,7 +85,7 @@ def run_highway_drive(world, env_id: str, planner_spec: str, data_dir=None, epis
     episode = HighwayEpisode(env_id, cfg, expert=expert, replan_hz=replan_hz, weather=weather)
     iterator = range(first_episode, first_episode + episodes)
     if progress:
-        iterator = tqdm(iterator, desc=f"drive {planner_spec} in highway-env {env_id}", unit="episode")
+        iterator = tqdm(iterator, desc=f"drive {progress_label(planner_spec)} in highway-env {env_id}", unit="episode")
     records = []
     for i in iterator:
         rec = drive_episode(episode, planner, seed=i, index=i)
