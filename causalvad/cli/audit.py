@@ -14,7 +14,7 @@ from causalvad.audit.mediation import site_mediation, summarize_mediation
 from causalvad.audit.run import AuditConfig, run_audit, save_audit
 from causalvad.cli.common import add_command, count, fit_named_baseline, parse_planners
 from causalvad.data.store import open_store
-from causalvad.eval.verdicts import claim_verdicts, testbed_bites, verdict_lines
+from causalvad.eval.verdicts import claim_verdicts, testbed_bites, bite_verdict, verdict_lines
 
 AUDIT_DESCRIPTION = (
     "The causal audit of one planner: brake recall / false-brake rate / balanced event score / key-frame L2 on val "
@@ -197,8 +197,7 @@ def _cmd_compare(args) -> int:
         won, of = testbed["better"], testbed["of"]
         print(f"\ntestbed: {args.control} better than {args.reference} on {won['suites']}/{of['suites']} suites, "
               f"{won['causal']}/{of['causal']} causes, {won['spurious']}/{of['spurious']} spurious interventions "
-              f"({testbed['seeds']} seeds): {'bites' if testbed['bites'] else 'does not bite'}"
-              + ("" if testbed["judged"] else " (not judged: fewer than 3 seeds)"))
+              f"({testbed['seeds']} seeds): {bite_verdict(testbed)}")
     if args.claims_of in planners:
         result["verdicts"] = claim_verdicts(comparison, planner=args.claims_of)
         print("\n" + "\n".join(verdict_lines(result["verdicts"])))

@@ -17,7 +17,9 @@ spurious interventions by the sensitivity. The balanced score (mean of brake rec
 1 − false-brake rate) cannot be won by braking more often.
 
 Neither is judged with fewer than ``MIN_SEEDS`` (3) seeds per planner: with one seed the interval
-holds the frames' noise only, and two trainings of the same model differ by more than that.
+holds the frames' noise only, and two trainings of the same model differ by more than that. Such
+a verdict reads ``not judged (1 seed; 3 needed)`` (``not_judged``), and no printout puts it in
+bold or words it as an outcome.
 
 A paper claim (CausalVAD vs VAD) is
   ``reproduced``      when at least half of its items are ``better`` and none is ``worse``;
@@ -36,6 +38,28 @@ SPURIOUS = ("crosswalk_paint", "empty_junction", "cones_off_route", "barriers_of
 MIN_SUITES = 4
 MIN_SPURIOUS = 3
 MIN_SEEDS = 3  # below it the interval holds frame noise only: two trainings differ by more than that
+
+def not_judged(seeds: int) -> str:
+    """The verdict below ``MIN_SEEDS``: 'not judged (1 seed; 3 needed)'."""
+    return f"not judged ({seeds} seed{'s' if seeds != 1 else ''}; {MIN_SEEDS} needed)"
+
+
+def is_judged(verdict: str) -> bool:
+    """Whether a verdict string is an outcome (not 'not judged ...' nor 'not measured')."""
+    return not verdict.startswith("not judged") and verdict != "not measured"
+
+
+def shown(verdict: str) -> str:
+    """A verdict for markdown: bold when it is an outcome, plain when not judged or not measured."""
+    return f"**{verdict}**" if is_judged(verdict) else verdict
+
+
+def bite_verdict(testbed: dict) -> str:
+    """'the testbed bites' / 'the testbed does not bite', or ``not_judged`` below ``MIN_SEEDS``."""
+    if not testbed.get("judged"):
+        return not_judged(int(testbed.get("seeds") or 0))
+    return "the testbed bites" if testbed["bites"] else "the testbed does not bite"
+
 
 # metric id -> +1 when higher is better, -1 when lower is better
 HIGHER, LOWER = 1, -1
@@ -158,7 +182,7 @@ def claim_verdicts(comparison: dict, planner: str = "CausalVAD", claims=CLAIMS) 
             verdict = "inconclusive"
         seeds = min(comparison["seeds"].get(planner, 0), comparison["seeds"].get(comparison["reference"], 0))
         if seeds < MIN_SEEDS and verdict != "not measured":
-            verdict = f"inconclusive ({seeds} seed{'s' if seeds != 1 else ''}: needs {MIN_SEEDS})"
+            verdict = not_judged(seeds)
         if verdict == "inconclusive" and size is not None and len(items) == 1:
             it = items[0]
             claimed = size * it["reference_value"]  # the paper's relative change at our VAD's value

@@ -5,7 +5,8 @@
   cross_paradigm.py      SparseDrive with and without SCIS on the same world
   parallel_training.py   trainings side by side, each a `causalvad train` process
   closed_loop_tables.py  the closed-loop and zero-shot tables
-  report.py, audit_report.py   report.md; seed_stats.py  mean +- std over seeds
+  report.py, audit_report.py   report.md; report_summary.py  its head (smoke warning, verdicts)
+  seed_stats.py          mean +- std over seeds
 
 Imports: audit/, sim/, eval/, engine/, world/, viz/, data/ and the base floor.
 """

@@ -4,7 +4,7 @@ both worlds' statistics side by side. Reads only tables.json's ``audit``, ``test
 
 from __future__ import annotations
 
-from causalvad.eval.verdicts import CAUSAL, SPURIOUS, SUITES
+from causalvad.eval.verdicts import CAUSAL, SPURIOUS, SUITES, shown, bite_verdict
 from causalvad.world.stats import format_world_stats_compare
 
 RELIANCE = (("agents_swap", "agents swapped"), ("agents_zero", "agents zeroed"), ("map_swap", "map swapped"),
@@ -96,9 +96,8 @@ def audit_lines(tables: dict) -> list[str]:
             f"beyond the 95 % interval on **{won['suites']} of {of['suites']}** counterfactual suites (balanced event score), "
             f"**{won['causal']} of {of['causal']}** causal interventions (response error) and **{won['spurious']} of "
             f"{of['spurious']}** spurious interventions (sensitivity). Needed: {need['suites_or_causal']} suites or causes, "
-            f"and {need['spurious']} spurious. Verdict: **{'the testbed bites' if testbed['bites'] else 'the testbed does not bite'}**"
-            + ("." if testbed.get("judged") else f" — not judged: {testbed.get('seeds')} seed(s), the check needs 3 "
-               "(one seed's interval holds the frames' noise only)."),
+            f"and {need['spurious']} spurious. Verdict: {shown(bite_verdict(testbed))}"
+            + ("." if testbed.get("judged") else ": one seed's interval holds the frames' noise only."),
             "",
         ]
     verdicts = tables.get("verdicts")
@@ -109,7 +108,7 @@ def audit_lines(tables: dict) -> list[str]:
             numbers = "; ".join(f"{it['metric'].split('/', 1)[1]}: Δ {it['diff']:+.3f} [{_num(it['ci'][0])}, {_num(it['ci'][1])}]"
                                 for it in v["items"][:3])
             more = f" (+{len(v['items']) - 3} more in tables.json)" if len(v["items"]) > 3 else ""
-            lines.append(f"| {v['claim']} | **{v['verdict']}** | {v['better']} / {v['worse']} / {len(v['items'])} | {numbers}{more} |")
+            lines.append(f"| {v['claim']} | {shown(v['verdict'])} | {v['better']} / {v['worse']} / {len(v['items'])} | {numbers}{more} |")
         lines.append("")
     compared = tables.get("world_compare")
     if compared:

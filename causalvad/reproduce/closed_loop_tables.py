@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from causalvad.atomic import atomic_write_text
-from causalvad.eval.verdicts import CLOSED_LOOP_CLAIMS, claim_verdicts
+from causalvad.eval.verdicts import CLOSED_LOOP_CLAIMS, claim_verdicts, shown
 from causalvad.sim.compare import as_comparison, compare_loaded, difference_text
 from causalvad.sim.profile import driving_rules, pdms_rules, profile_record
 
@@ -272,5 +272,5 @@ def paired_lines(paired: dict, verdicts: list[dict]) -> list[str]:
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
     if verdicts:
         lines += ["", f"The paper's closed-loop claims, {verdicts[0]['planner']} against {ref}:", ""]
-        lines += [f"- {v['claim']}: **{v['verdict']}**" for v in verdicts]
+        lines += [f"- {v['claim']}: {shown(v['verdict'])}" for v in verdicts]
     return lines

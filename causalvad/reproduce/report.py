@@ -1,4 +1,7 @@
-"""The reproduce report: tables.json -> report.md, and the figures beside it."""
+"""The reproduce report: tables.json -> report.md, and the figures beside it.
+
+report.md opens with its summary (``report_summary``: a smoke run's warning, the verdicts, the
+headline numbers), then the run's settings, then every table that backs them."""
 
 from __future__ import annotations
 
@@ -11,6 +14,7 @@ from causalvad.atomic import atomic_write_text
 from causalvad.data.store import open_store
 from causalvad.reproduce.audit_report import audit_lines
 from causalvad.reproduce.closed_loop_tables import closed_loop_lines
+from causalvad.reproduce.report_summary import summary_lines
 
 HORIZONS = ("1s", "2s", "3s", "avg")
 
@@ -52,6 +56,9 @@ def write_report(out: Path, tables: dict, stds: dict, meta: dict, figures: dict)
     std_note = f"mean ± std over {seeds} seeds" if seeds > 1 else "1 seed"
     lines = [
         "# CausalVAD on the Causal Driving World",
+        "",
+        *summary_lines(tables, meta),
+        "## Settings",
         "",
         f"Preset `{meta['preset']}`; {std_note}; planning protocol **{meta['protocol']}** (VAD's: mean over the steps "
         f"up to each horizon), collision **{meta['collision']}** (VAD's axis-aligned ego box on a 0.5 m grid); "

@@ -73,7 +73,7 @@ def test_a_suite_without_braking_frames_is_judged_by_its_false_brake_rate():
 
 def test_fewer_than_three_seeds_decide_nothing():
     comp = _comparison({"events/val/l2": {"CausalVAD": (0.7, -0.3, [-0.4, -0.2])}}, seeds=1)
-    assert claim_verdicts(comp)[0]["verdict"] == "inconclusive (1 seed: needs 3)"
+    assert claim_verdicts(comp)[0]["verdict"] == "not judged (1 seed; 3 needed)"
     lower = (0.5, -0.5, [-0.6, -0.4])
     rows = {f"pairs/{c}/response_error": {"Oracle": lower} for c in CAUSAL}
     rows.update({f"pairs/{s}/spurious_sensitivity": {"Oracle": lower} for s in SPURIOUS})

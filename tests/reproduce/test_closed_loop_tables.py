@@ -124,7 +124,7 @@ def test_paired_differences_and_claim_verdicts_from_the_cache(tables, world_dir,
     assert brake["driving_score"]["difference"]["value"] == pytest.approx(
         t["closed_loop"]["Always brake"]["driving_score"]["mean"] - cv_ds, abs=1e-5)
     assert t["paired"]["routes"] == 2 and t["paired"]["planners"]["Constant velocity"]["seeds"] == 1
-    assert [v["verdict"] for v in t["verdicts"]] == ["inconclusive (1 seed: needs 3)"] * 3
+    assert [v["verdict"] for v in t["verdicts"]] == ["not judged (1 seed; 3 needed)"] * 3
     text = "\n".join(clt.closed_loop_lines(t))
     assert "Paired differences to Constant velocity over the same 2 routes" in text and "| Always brake | " in text
     assert "higher driving score (paper, Bench2Drive" in text

@@ -144,7 +144,7 @@ def test_audit_table_testbed_and_verdicts(smoke_run):
     assert testbed["control"] == ORACLE and isinstance(testbed["bites"], bool)
     assert [v["claim"] for v in tables["verdicts"]] == [c[0] for c in CLAIMS]
     # one seed decides nothing: its interval holds the frames' noise only
-    assert all(v["verdict"] in ("inconclusive (1 seed: needs 3)", "not measured") for v in tables["verdicts"])
+    assert all(v["verdict"] in ("not judged (1 seed; 3 needed)", "not measured") for v in tables["verdicts"])
     assert not tables["testbed"]["judged"]
     assert set(tables["world_compare"]["splits"]) >= {"train", "val"}
     for title in ("Table 8", "Does the testbed bite?", "The paper's claims", "--compare"):

@@ -116,8 +116,8 @@ def test_the_command_prints_and_writes_the_comparison(tmp_path, capsys):
     assert main(["drive-compare", "--reference", "VAD", "--planner", f"VAD={ref}", "--planner", f"New={new}",
                  "--claims-of", "New", "--bootstrap", "200", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
-    assert "paper claims, New against VAD:" in printed and "inconclusive (1 seed: needs 3)" in printed
-    assert [v["verdict"] for v in json.loads(out.read_text())["verdicts"]] == ["inconclusive (1 seed: needs 3)"] * 3
+    assert "paper claims, New against VAD:" in printed and "not judged (1 seed; 3 needed)" in printed
+    assert [v["verdict"] for v in json.loads(out.read_text())["verdicts"]] == ["not judged (1 seed; 3 needed)"] * 3
     assert main(["drive-compare", "--reference", "VAD", "--planner", f"VAD={tmp_path / 'nope.json'}"]) != 0
     assert "DRIVE file" in capsys.readouterr().err and not (tmp_path / "nope.json").exists()
 
