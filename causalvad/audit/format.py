@@ -55,10 +55,16 @@ def format_agent_use(name: str, summaries: dict) -> str:
     return "\n".join(lines)
 
 
+# Printed names of the mediation columns (the JSON keys stay MEDIATION_KEYS): the audit's responses
+# are means over the 6 steps, unlike `interventions`' expert response (the max over the steps).
+MEDIATION_LABELS = {"expert_response": "mean expert response (m)", "response": "mean plan response (m)"}
+
+
 def format_mediation(name: str, summaries: dict, kinds: dict) -> str:
-    lines = [f"which planning site carries the response of {name} to each intervention (m; carried_by: share of the "
-             "response gone when that site is held at the factual arm; mean [95 % pair-bootstrap interval])",
-             f"{'intervention':<22}{'kind':>9}{'pairs':>7}" + "".join(f"{c:>26}" for c in MEDIATION_KEYS)]
+    lines = [f"which planning site carries the response of {name} to each intervention (responses: ‖Δ‖ averaged over "
+             "the 6 steps, m; carried_by: share of the response gone when that site is held at the factual arm; "
+             "mean [95 % pair-bootstrap interval])",
+             f"{'intervention':<22}{'kind':>9}{'pairs':>7}" + "".join(f"{MEDIATION_LABELS.get(c, c):>26}" for c in MEDIATION_KEYS)]
     for intervention, s in summaries.items():
         cells = "".join(f"{fmt_number(s[c]['value'])} [{fmt_number(s[c]['ci'][0])}, {fmt_number(s[c]['ci'][1])}]".rjust(26)
                         for c in MEDIATION_KEYS)

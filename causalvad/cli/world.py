@@ -61,6 +61,24 @@ def register(sub) -> None:
                                                 "key_frame=2 (fields of causalvad.world.pairs.PairsConfig)")
 
 
+# The interventions' expert response is the MAX over the 6 future steps of the distance between the
+# two arms' experts (world.pairs.expert_response, pairs.json 'expert_response_m'); the audit's
+# responses are MEANS over the steps. The printed labels say which.
+MAX_RESPONSE_LABEL = "max expert response over steps (m), mean over pairs"
+
+
+def pairs_table(summary: dict) -> str:
+    """The table `interventions` prints from pairs.json's summary: per intervention its kind, pairs
+    kept, attempts, the expert's response (``MAX_RESPONSE_LABEL``) and the drops by reason."""
+    head = MAX_RESPONSE_LABEL
+    lines = [f"{'intervention':<22}{'kind':<10}{'pairs':>6}{'attempts':>10}  {head}  dropped"]
+    for name, e in summary["interventions"].items():
+        drops = ", ".join(f"{r} {n}" for r, n in e["dropped"].items()) or "-"
+        lines.append(f"{name:<22}{e['kind']:<10}{e['pairs']:>6}{e['attempts']:>10}  "
+                     f"{e['expert_response_m']['mean']:>{len(head)}.3f}  {drops}")
+    return "\n".join(lines)
+
+
 def _cmd_generate(args) -> int:
     if args.seed is not None and args.seed < 0:
         raise ValueError(f"--seed is {args.seed}; expected 0 or a positive integer")
@@ -98,7 +116,7 @@ def _cmd_show(args) -> int:
 
 def _cmd_interventions(args) -> int:
     from causalvad.world.pairs import check_interventions, pairs_preset  # heavy: the world's simulator (scipy, shapely)
-    from causalvad.world.pairs_store import format_pairs_table, generate_pairs  # heavy: scipy, shapely
+    from causalvad.world.pairs_store import generate_pairs  # heavy: scipy, shapely
 
     for flag, value in (("--pairs", args.pairs), ("--workers", args.workers)):
         if value is not None and value < 1:
@@ -115,6 +133,6 @@ def _cmd_interventions(args) -> int:
     extra = ([f"pairs={args.pairs}"] if args.pairs is not None else []) + ([f"seed={args.seed}"] if args.seed is not None else [])
     pcfg = apply_overrides(pcfg, extra)
     summary = generate_pairs(args.data, args.out, pcfg, names, workers=args.workers, progress=not args.quiet)
-    print(format_pairs_table(summary))
+    print(pairs_table(summary))
     print(f"wrote {args.out}/pairs.json")
     return 0

@@ -75,3 +75,13 @@ def test_agent_use_with_pairs_writes_the_mediation(smoke, tmp_path, capsys):
     assert "--interventions nope: not in" in capsys.readouterr().err
     assert main(["agent-use", "--checkpoint", str(run), "--data", str(world), "--interventions", "swap_frames"]) == 1
     assert "--interventions needs --pairs" in capsys.readouterr().err
+
+
+def test_the_printed_responses_say_they_are_means_over_the_steps():
+    from causalvad.audit.format import format_mediation
+
+    cell = {"value": 0.5, "ci": [0.4, 0.6]}
+    text = format_mediation("VAD", {"jaywalker": {"pairs": 3, **{k: cell for k in MEDIATION_KEYS}}}, {"jaywalker": "causal"})
+    head = text.splitlines()[1]
+    assert "mean expert response (m)" in head and "mean plan response (m)" in head
+    assert "averaged over the 6 steps" in text.splitlines()[0]

@@ -159,3 +159,14 @@ def test_agent_use_of_a_baseline_and_pairs_that_are_a_world_store_are_named(stor
     assert main(["audit", "--checkpoint", "expert", "--data", str(store_dir), "--pairs", str(store_dir),
                  "--out", str(store_dir.parent / "a.json"), "--quiet"]) == 1
     assert "is a world store (it holds a train split), not a pairs folder" in capsys.readouterr().err
+
+
+def test_the_interventions_table_names_its_response_a_max_over_steps():
+    from causalvad.cli.world import MAX_RESPONSE_LABEL, pairs_table
+
+    summary = {"interventions": {"jaywalker": {"kind": "causal", "pairs": 4, "attempts": 6,
+                                               "expert_response_m": {"mean": 2.5, "min": 1.0, "max": 4.0},
+                                               "dropped": {"weak_response": 2}}}}
+    head, row = pairs_table(summary).splitlines()
+    assert MAX_RESPONSE_LABEL in head and MAX_RESPONSE_LABEL.startswith("max expert response over steps (m)")
+    assert row.startswith("jaywalker") and "2.500" in row and row.endswith("weak_response 2")
