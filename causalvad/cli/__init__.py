@@ -2,7 +2,7 @@
 pipeline order.
 
     causalvad generate --out runs/world --preset nano
-    causalvad world-stats runs/world
+    causalvad world-stats --data runs/world
     causalvad train --data runs/world --out runs/vad --preset nano
     causalvad build-dictionary --checkpoint runs/vad --data runs/world --out runs/dict.safetensors
     causalvad train --data runs/world --out runs/causalvad --preset nano --scis both --dictionary runs/dict.safetensors

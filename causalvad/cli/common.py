@@ -23,6 +23,27 @@ def add_command(sub, name: str, handler, *, torch: bool = False, **parser_kwargs
     return parser
 
 
+def add_data_argument(parser: argparse.ArgumentParser, help: str) -> None:
+    """``--data STORE``, as every command takes it, plus the store given positionally (the old
+    form of `world-stats` and `show`, kept as a deprecated alias). ``resolve_data(args)`` is the
+    store; a usage error when neither or two different ones are given."""
+    parser.add_argument("--data", default=None, help=help + " (required)")
+    parser.add_argument("legacy_data", nargs="?", default=None, metavar="DATA",
+                        help="deprecated: the store folder given positionally; use --data")
+
+    def resolve(args) -> str:
+        given = [d for d in (args.data, args.legacy_data) if d is not None]
+        if not given:
+            parser.error("the following arguments are required: --data")
+        if len(given) == 2 and given[0] != given[1]:
+            parser.error(f"--data {given[0]} and the positional store {given[1]} differ; give --data only")
+        if args.data is None:
+            print(f"{parser.prog}: note: the positional store is deprecated; use --data {given[0]}", file=sys.stderr)
+        return given[0]
+
+    parser.set_defaults(resolve_data=resolve)
+
+
 def count(minimum: int):
     """An argparse type: an integer >= ``minimum`` (0: a count where 0 means none or all; 1: a
     size), else a usage error naming the value and what was expected."""

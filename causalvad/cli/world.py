@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from causalvad.cli.common import add_command
+from causalvad.cli.common import add_command, add_data_argument
 from causalvad.config import apply_overrides
 from causalvad.data.store import open_store
 from causalvad.world.config import world_preset
@@ -28,13 +28,13 @@ def register(sub) -> None:
     p.add_argument("overrides", nargs="*", help="world knobs as key=value, e.g. ego_inertia=0.5 straight_bias=0")
 
     p = add_command(sub, "world-stats", _cmd_world_stats, help="print the confounding statistics of each split of a store")
-    p.add_argument("data", help="store folder")
+    add_data_argument(p, "store folder")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     p.add_argument("--compare", metavar="DATA_B", default=None,
                    help="a second store: print both side by side (columns A train, B train, A val, B val, ...)")
 
     p = add_command(sub, "show", _cmd_show, help="plot one sample: BEV (map, boxes, futures, ego plan) beside its cameras")
-    p.add_argument("data", help="store folder")
+    add_data_argument(p, "store folder")
     p.add_argument("--split", default="val", help="split to read (default val)")
     p.add_argument("--index", type=int, default=0, help="sample index in the split (negative counts from the end)")
     p.add_argument("--out", required=True, help="PNG file")
@@ -93,11 +93,12 @@ def _cmd_generate(args) -> int:
 
 
 def _cmd_world_stats(args) -> int:
+    data = args.resolve_data(args)
     if args.compare is not None:
-        compared = compare_world_stats(args.data, args.compare)
+        compared = compare_world_stats(data, args.compare)
         print(json.dumps(compared, indent=1) if args.json else format_world_stats_compare(compared))
         return 0
-    stats = world_stats(args.data)
+    stats = world_stats(data)
     print(json.dumps(stats, indent=1) if args.json else format_world_stats(stats))
     return 0
 
@@ -105,9 +106,10 @@ def _cmd_world_stats(args) -> int:
 def _cmd_show(args) -> int:
     from causalvad.viz.sample_plot import plot_sample  # heavy: matplotlib
 
-    store = open_store(args.data, args.split)
+    data = args.resolve_data(args)
+    store = open_store(data, args.split)
     if not -len(store) <= args.index < len(store):
-        raise ValueError(f"--index {args.index} is out of range: split {args.split!r} of {args.data} has {len(store)} "
+        raise ValueError(f"--index {args.index} is out of range: split {args.split!r} of {data} has {len(store)} "
                          f"samples (indices 0..{len(store) - 1})")
     plot_sample(store[args.index], args.out)
     print(f"wrote {args.out}")

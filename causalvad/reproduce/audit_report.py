@@ -112,7 +112,7 @@ def audit_lines(tables: dict) -> list[str]:
         lines.append("")
     compared = tables.get("world_compare")
     if compared:
-        lines += ["## The default world beside the oracle world (`causalvad world-stats A --compare B`)", "",
+        lines += ["## The default world beside the oracle world (`causalvad world-stats --data A --compare B`)", "",
                   "The marginals match and the confounding correlations are gone:", "", "```",
                   format_world_stats_compare(compared), "```", ""]
     return lines

@@ -130,7 +130,7 @@ def _bad_cases():
             needles=["train.epochs", "--epochs"], absent=[t / "run"]),
         # --- weak errors made clear ------------------------------------------------------------
         "manifest deleted": lambda e, t: dict(
-            argv=["world-stats", str(_without_manifest(e, t))],
+            argv=["world-stats", "--data", str(_without_manifest(e, t))],
             needles=["val/manifest.json", "does not exist", "generate"]),
         "a file as the store": lambda e, t: dict(
             argv=["train", "--data", str(_a_file(t)), "--out", str(t / "run"), *TRAIN],
@@ -169,7 +169,7 @@ def _bad_cases():
             argv=["evaluate", "--data", s(e), "--checkpoint", str(e["vad"]), "--context-noise", "agent=-1"],
             needles=["--context-noise", "negative"]),
         "show --index 999": lambda e, t: dict(
-            argv=["show", s(e), "--split", "val", "--index", "999", "--out", str(t / "x.png")],
+            argv=["show", "--data", s(e), "--split", "val", "--index", "999", "--out", str(t / "x.png")],
             needles=["--index 999", "4 samples"], absent=[t / "x.png"]),
         "build-dictionary --out a folder": lambda e, t: dict(
             argv=["build-dictionary", "--checkpoint", str(e["vad"]), "--data", s(e), "--out", str(t), "--quiet"],

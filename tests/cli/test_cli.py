@@ -170,3 +170,17 @@ def test_the_interventions_table_names_its_response_a_max_over_steps():
     head, row = pairs_table(summary).splitlines()
     assert MAX_RESPONSE_LABEL in head and MAX_RESPONSE_LABEL.startswith("max expert response over steps (m)")
     assert row.startswith("jaywalker") and "2.500" in row and row.endswith("weak_response 2")
+
+
+def test_world_stats_and_show_take_data_and_keep_the_positional_as_a_deprecated_alias(store_dir, tmp_path, capsys):
+    png = tmp_path / "s.png"
+    assert main(["show", "--data", str(store_dir), "--split", "val", "--out", str(png)]) == 0
+    assert png.read_bytes()[:4] == b"\x89PNG" and "deprecated" not in capsys.readouterr().err
+    assert main(["show", str(store_dir), "--split", "val", "--out", str(png)]) == 0
+    assert "deprecated; use --data" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as done:
+        main(["show", "--split", "val", "--out", str(png)])
+    assert done.value.code == 2 and "--data" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as done:
+        main(["world-stats", "--data", str(store_dir), str(tmp_path)])
+    assert done.value.code == 2 and "differ; give --data only" in capsys.readouterr().err

@@ -155,7 +155,7 @@ def test_oracle_store_records_the_mode(two_worlds):
 
 def test_world_stats_compare_prints_both_worlds(two_worlds, capsys):
     a, b = str(two_worlds / "default"), str(two_worlds / "oracle")
-    assert cli.main(["world-stats", a, "--compare", b]) == 0
+    assert cli.main(["world-stats", "--data", a, "--compare", b]) == 0
     out = capsys.readouterr().out
     header = next(line for line in out.splitlines() if line.startswith("statistic"))
     assert header.split()[1:] == ["A", "train", "B", "train", "A", "val", "B", "val"]
@@ -163,14 +163,14 @@ def test_world_stats_compare_prints_both_worlds(two_worlds, capsys):
                 "scene_p_brake_event_given_junction", "p_ped_given_no_crosswalk", "boxes_pedestrian"):
         assert any(line.startswith(row + " ") for line in out.splitlines()), row
     assert f"A = {a}" in out and f"B = {b}" in out
-    assert cli.main(["world-stats", a, "--compare", b, "--json"]) == 0
+    assert cli.main(["world-stats", "--data", a, "--compare", b, "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
     assert data["splits"] == ["train", "val"] and data["b"]["stats"]["train"]["samples"] == 20
 
 
 def test_world_stats_compare_bad_path(two_worlds, capsys):
     missing = two_worlds / "nowhere"
-    assert cli.main(["world-stats", str(two_worlds / "default"), "--compare", str(missing)]) == 1
+    assert cli.main(["world-stats", "--data", str(two_worlds / "default"), "--compare", str(missing)]) == 1
     assert str(missing) in capsys.readouterr().err
     with pytest.raises(StoreError, match="no store split"):
         from causalvad.world.stats import compare_world_stats
