@@ -4,7 +4,8 @@ The house, floors top down; a room imports only rooms below it (tests/test_house
 counting imports inside functions):
 
   cli/ > reproduce/ > audit/ > sim/ > eval/ > engine/ > world/ > scis/ > model/sparse/ > model/
-  > viz/ > data/ > the base floor (config, errors, geometry, atomic, hashing, jsonfile, lazy, threads)
+  > viz/ > data/ > the base floor (config, errors, filenames, geometry, atomic, hashing, jsonfile, lazy,
+  threads)
 
 Each room's ``__init__`` says which rooms it imports.
 """

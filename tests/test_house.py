@@ -17,7 +17,8 @@ PACKAGE = Path(__file__).resolve().parents[1] / "causalvad"  # tests/test_house.
 # Floors, bottom to top: a room may import its own floor and those below it.
 FLOORS = ("base", "data", "viz", "model", "model.sparse", "scis", "world", "engine", "eval", "sim", "audit",
           "reproduce", "cli")
-BASE_MODULES = ("causalvad", "atomic", "config", "errors", "geometry", "hashing", "jsonfile", "lazy", "threads")
+BASE_MODULES = ("causalvad", "atomic", "config", "errors", "filenames", "geometry", "hashing", "jsonfile", "lazy",
+                "threads")
 MAX_LINES = 450
 # What a room's docstring calls the floors it imports ("Imports: eval/, world/ ... and the base floor").
 DOC_NAMES = {"data/": "data", "viz/": "viz", "model/": "model", "model/sparse/": "model.sparse", "scis/": "scis",

@@ -29,13 +29,13 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import re
 from pathlib import Path
 
 import numpy as np
 
 from causalvad.atomic import atomic_write_text
 from causalvad.eval.verdicts import CLOSED_LOOP_CLAIMS, claim_verdicts, shown
+from causalvad.filenames import seed_stem
 from causalvad.sim.compare import as_comparison, compare_loaded, difference_text
 from causalvad.sim.profile import driving_rules, pdms_rules, profile_record
 
@@ -47,14 +47,6 @@ SEEDLESS = ("constant-velocity", "expert", "always-brake")
 PDMS_KEYS = ("pdms", "nc", "dac", "ttc", "ep", "comfort")
 DRIVING_KEYS = ("driving_score", "route_completion", "success_rate")
 VERSION = 2  # 2: the inertia test counts false starts (sim/inertia.py)
-
-
-def slug(name: str) -> str:
-    """A table name as a file-name part: 'CausalVAD (oracle)' -> 'causalvad-oracle'."""
-    out = re.sub(r"[^a-z0-9.]+", "-", str(name).lower()).strip("-")
-    if not out:
-        raise ValueError(f"planner name {name!r}: gives an empty file name")
-    return out
 
 
 def shifted_world(world, shift: dict | None = None):
@@ -122,7 +114,7 @@ def _matches(cached: dict, spec: str, routes: int, inertia_routes: int, world: P
 
 def drive_path(out: Path, name: str, seed: int) -> Path:
     """Where one planner's cached result lives: ``OUT/drive/{slug(name)}-s{seed}.json``."""
-    return Path(out) / "drive" / f"{slug(name)}-s{seed}.json"
+    return Path(out) / "drive" / f"{seed_stem(name, seed)}.json"
 
 
 def cached_drive(out: Path, name: str, seed: int, spec: str, world: Path, routes: int, inertia_routes: int,

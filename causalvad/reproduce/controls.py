@@ -10,7 +10,7 @@ Stages (each skipped when its output is complete, so an interrupted run resumes)
                 de-confounders the paper argues against, trained on the default world:
                 OUT/runs/ego-none-s{seed} (model.ego_status=none) and
                 OUT/runs/ego-dropout-s{seed} (train.ego_dropout=0.5)
-  audit         OUT/audit/{method}-s{seed}.json (+ .npz): ``causalvad.audit.run_audit`` on the
+  audit         OUT/audit/{method}-s{seed}.json (+ .npz; lower case, ``filenames.seed_stem``): ``causalvad.audit.run_audit`` on the
                 final checkpoint of every run, and on constant velocity, the ego-MLP and the expert
 
 All controls are trained and scored exactly like VAD: same preset, seeds, schedule, final
@@ -25,6 +25,7 @@ from pathlib import Path
 from causalvad.audit.run import AuditConfig, run_audit, save_audit
 from causalvad.config import apply_overrides
 from causalvad.data.store import StoreError, open_store
+from causalvad.filenames import seed_stem
 from causalvad.reproduce.parallel_training import TrainingJob
 from causalvad.world.generate import generate_world
 
@@ -84,7 +85,7 @@ def audit_stage(out: Path, world: Path, pairs: Path, runs: dict, seeds: int, pro
     audits: dict = {}
     for method, items in planners.items():
         for seed, spec in items:
-            path = out / "audit" / f"{method.replace(' ', '_').replace(',', '')}-s{seed}.json"
+            path = out / "audit" / f"{seed_stem(method, seed)}.json"
             if not path.exists():
                 stage_log(f"seed {seed}: auditing {method}", progress)
                 started = time.perf_counter()

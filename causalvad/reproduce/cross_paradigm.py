@@ -37,6 +37,7 @@ from pathlib import Path
 from causalvad.atomic import atomic_write_text
 from causalvad.audit.run import AuditConfig, run_audit, save_audit
 from causalvad.config import ConfigError, apply_overrides
+from causalvad.filenames import seed_stem
 from causalvad.engine.run_config import PRESETS, run_preset
 from causalvad.reproduce.controls import stage_log
 from causalvad.reproduce.parallel_training import TrainingJob
@@ -106,7 +107,7 @@ def event_audits(out: Path, world: Path, runs: dict[str, list[tuple[int, Path]]]
     audits: dict = {}
     for method, items in runs.items():
         for seed, run in items:
-            path = out / "audit" / "events" / f"{method}-s{seed}.json"
+            path = out / "audit" / "events" / f"{seed_stem(method, seed)}.json"
             if not path.exists():
                 stage_log(f"seed {seed}: event metrics of {method} on val", progress)
                 started = time.perf_counter()

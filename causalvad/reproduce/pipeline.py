@@ -7,6 +7,7 @@ Stages (each skipped when its output is already complete, so an interrupted run 
   dictionary   OUT/dictionaries/...-s{seed}.safetensors: K-means++ over the baseline's queries
   causalvad    OUT/runs/causalvad-s{seed}: VAD + PDM + IDM trained from scratch, same loss
   evaluate     OUT/metrics/{method}-s{seed}/{split}[__{condition}].json for every table cell
+               (every file name under OUT lower case: ``filenames.seed_stem``, 'VAD' -> vad-s0)
   cross        (--full) SparseDrive and SparseDrive-I, each without and with SCIS, beside VAD and
                CausalVAD: OUT/cross_paradigm.md and .json (reproduce/cross_paradigm.py)
   report       OUT/report.md, OUT/tables.json, OUT/figures/*.png
@@ -29,6 +30,7 @@ import torch
 from causalvad.atomic import atomic_write_text
 from causalvad.audit.compare import compare_audits
 from causalvad.config import apply_overrides
+from causalvad.filenames import seed_stem
 from causalvad.data.store import StoreError, open_store
 from causalvad.engine.checkpoint import check_scorable, describe_checkpoint, load_checkpoint
 from causalvad.engine.dictionary_pipeline import build_dictionary_from_checkpoint
@@ -133,7 +135,7 @@ class _Evaluator:
     def metrics(self, method: str, seed: int, source, split: str, perturb=None, noise=None, save_predictions=False) -> dict:
         condition = perturb or noise
         name = split + (f"__{condition.replace('=', '-')}" if condition else "")
-        path = self.out / "metrics" / f"{method}-s{seed}" / f"{name}.json"
+        path = self.out / "metrics" / seed_stem(method, seed) / f"{name}.json"
         if path.exists():
             return json.loads(path.read_text())
         store = open_store(self.world, split, verify=False)
@@ -153,7 +155,7 @@ class _Evaluator:
                        "predict_seconds": seconds, "frames_per_second": len(samples) / max(seconds, 1e-9)})
         atomic_write_text(path, json.dumps(result, indent=1))
         if save_predictions:
-            save(self.out / "predictions" / f"{method}-s{seed}" / f"{name}.npz", preds)
+            save(self.out / "predictions" / seed_stem(method, seed) / f"{name}.npz", preds)
         return result
 
 

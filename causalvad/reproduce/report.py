@@ -12,6 +12,7 @@ import numpy as np
 
 from causalvad.atomic import atomic_write_text
 from causalvad.data.store import open_store
+from causalvad.filenames import seed_stem
 from causalvad.reproduce.audit_report import audit_lines
 from causalvad.reproduce.closed_loop_tables import closed_loop_lines
 from causalvad.reproduce.report_summary import summary_lines
@@ -141,7 +142,7 @@ def write_figures(out: Path, world: Path, runs: dict, progress: bool = True) -> 
     seed = runs["VAD"][0][0]
 
     def preds(method: str, split: str) -> dict | None:
-        path = out / "predictions" / f"{method}-s{seed}" / f"{split}.npz"
+        path = out / "predictions" / seed_stem(method, seed) / f"{split}.npz"
         if not path.exists():
             return None
         with np.load(path, allow_pickle=False) as npz:

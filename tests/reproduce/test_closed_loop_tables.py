@@ -35,9 +35,12 @@ def test_cells_mean_and_std():
 
 
 def test_slug_and_shift():
-    assert clt.slug("CausalVAD (oracle)") == "causalvad-oracle"
+    from causalvad.filenames import seed_stem, slug
+
+    assert slug("CausalVAD (oracle)") == "causalvad-oracle" and seed_stem("VAD", 2) == "vad-s2"
+    assert clt.drive_path("OUT", "CausalVAD", 0).name == "causalvad-s0.json"
     with pytest.raises(ValueError, match="empty file name"):
-        clt.slug("()")
+        slug("()")
     w = clt.shifted_world(world_preset("smoke"))
     assert w.ego_inertia == 0.0 and w.raster_noise == 0.06 and w.num_train == world_preset("smoke").num_train
     with pytest.raises(ValueError, match="road_width"):

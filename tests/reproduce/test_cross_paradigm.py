@@ -147,11 +147,11 @@ def test_stage_trains_the_sparse_family_and_writes_the_table(stage_run):
     # every row is the evaluation reproduce gives its runs, and the audit's event metrics on val
     for row, method in {"VAD": "VAD", "VAD + SCIS": "CausalVAD", "SparseDrive": "sparsedrive",
                         "SparseDrive-I + SCIS": "sparsedrive-i2-scis"}.items():
-        metrics = json.loads((out / "metrics" / f"{method}-s0" / "val.json").read_text())
+        metrics = json.loads((out / "metrics" / f"{method.lower()}-s0" / "val.json").read_text())
         assert saved["rows"][row]["L2"] == metrics["planning"]["L2"], row
         assert saved["rows"][row]["collision"] == metrics["planning"]["collision"], row
         assert all(math.isfinite(v) for v in metrics["planning"]["L2"].values())
-        audit = json.loads((out / "audit" / "events" / f"{method}-s0.json").read_text())
+        audit = json.loads((out / "audit" / "events" / f"{method.lower()}-s0.json").read_text())
         assert list(audit["events"]) == ["val"] and "skipped" in audit["reliance"]
         for metric in EVENT_METRICS:
             value = audit["events"]["val"][metric]["value"]

@@ -54,7 +54,7 @@ def test_every_table_key_is_produced(smoke_run):
     scored = tables["meta"]["checkpoints"]
     assert set(scored) == {"VAD", "CausalVAD", ORACLE}
     assert all(r["name"] == "last.pt" and r["chosen"] == "final" for records in scored.values() for r in records)
-    assert json.loads((out / "metrics" / "VAD-s0" / "val.json").read_text())["checkpoint"]["file"].endswith("vad-s0/last.pt")
+    assert json.loads((out / "metrics" / "vad-s0" / "val.json").read_text())["checkpoint"]["file"].endswith("vad-s0/last.pt")
     assert not list((out / "runs").glob("*/best.pt")) and not list((out / "runs").glob("*/selected.pt"))
     # the perturbations really reach the planners: constant velocity at x0 stands still
     cv = tables["ego_status"]["ConstantVelocity"]
@@ -69,7 +69,7 @@ def test_every_table_key_is_produced(smoke_run):
 def test_a_second_run_redoes_no_finished_stage(smoke_run, tmp_path):
     out, _ = _own_copy(smoke_run, tmp_path)
     checkpoint = out / "runs" / "vad-s0" / "last.pt"
-    metrics = out / "metrics" / "VAD-s0" / "val.json"
+    metrics = out / "metrics" / "vad-s0" / "val.json"
     before = checkpoint.stat().st_mtime_ns, metrics.stat().st_mtime_ns
     reproduce("smoke", out, progress=False)
     assert (checkpoint.stat().st_mtime_ns, metrics.stat().st_mtime_ns) == before
@@ -110,7 +110,7 @@ def test_seeds_report_mean_and_std(smoke_run, tmp_path):
         assert (out / "runs" / run / "summary.json").exists()
     tables = json.loads((out / "tables.json").read_text())
     assert tables["meta"]["seeds"] == 2
-    runs = [json.loads((out / "metrics" / f"VAD-s{s}" / "val.json").read_text())["planning"]["L2"]["avg"] for s in (0, 1)]
+    runs = [json.loads((out / "metrics" / f"vad-s{s}" / "val.json").read_text())["planning"]["L2"]["avg"] for s in (0, 1)]
     assert tables["main"]["VAD"]["L2"]["avg"] == pytest.approx(sum(runs) / 2)
     assert tables["std"]["main"]["VAD"]["L2"]["avg"] == pytest.approx(abs(runs[0] - runs[1]) / 2 ** 0.5)
     assert "±" in report.read_text() and "over 2 seeds" in report.read_text()
@@ -150,7 +150,7 @@ def test_audit_table_testbed_and_verdicts(smoke_run):
     for title in ("Table 8", "Does the testbed bite?", "The paper's claims", "--compare"):
         assert title in report
     assert (out / "figures" / "audit.png").stat().st_size > 0
-    assert (out / "audit" / "Oracle-s0.json").exists() and (out / "audit" / "Expert-s0.json").exists()
+    assert (out / "audit" / "oracle-s0.json").exists() and (out / "audit" / "expert-s0.json").exists()
 
 
 @pytest.mark.slow

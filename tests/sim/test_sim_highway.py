@@ -182,7 +182,7 @@ def test_highway_table_repeats_blind_planners_and_resumes_from_its_drives(world,
     brake = [r for r in table["rows"] if r["planner"] == "brake"]
     assert brake[0]["per_seed"] == brake[1]["per_seed"]
     assert sorted(p.name for p in (tmp_path / "hw" / "HIGHWAY_drives").iterdir()) == [
-        "CV-s0-merge-v0-none.json", "CV-s0-merge-v0-x0.json", "brake-s0-merge-v0-none.json"]
+        "brake-s0-merge-v0-none.json", "cv-s0-merge-v0-none.json", "cv-s0-merge-v0-x0.json"]
     assert out.with_suffix(".md").read_text().startswith("| env | ego velocity | planner | DS |")
 
     real = table_module.run_highway_drive

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from causalvad.atomic import atomic_write_text
+from causalvad.filenames import seed_stem
 from causalvad.sim.drive import write_drive_json
 from causalvad.sim.highway import HIGHWAY_ENV_VERSION
 from causalvad.sim.highway.drive import run_highway_drive
@@ -48,10 +49,6 @@ def perturb_name(perturb: dict | None) -> str:
     if not perturb:
         return "none"
     return f"x{perturb['factor']:g}" if "factor" in perturb else f"{perturb['fixed_mps']:g}mps"
-
-
-def _slug(text: str) -> str:
-    return "".join(c if c.isalnum() or c in "-_." else "_" for c in str(text))
 
 
 def _mean_std(values: list) -> dict:
@@ -85,7 +82,7 @@ def highway_table(planners: dict[str, list[tuple[int, str]]], episodes: int, out
                     if blind and perturb:
                         per_seed.append(_find(rows, name, env_id, None, seed))  # same drive as unperturbed
                         continue
-                    path = drives_dir / f"{_slug(name)}-s{seed}-{env_id}-{perturb_name(perturb)}.json"
+                    path = drives_dir / f"{seed_stem(name, seed)}-{env_id}-{perturb_name(perturb)}.json"
                     result = _cached_drive(path, spec, env_id, perturb, episodes, first_episode, world.seed)
                     if result is None:
                         result = run_highway_drive(world, env_id, spec, data_dir=data_dir, episodes=episodes,
