@@ -4,7 +4,7 @@ both worlds' statistics side by side. Reads only tables.json's ``audit``, ``test
 
 from __future__ import annotations
 
-from causalvad.eval.verdicts import CAUSAL, SPURIOUS, SUITES, shown, bite_verdict
+from causalvad.eval.verdicts import CAUSAL, SPURIOUS, SUITES, bite_verdict, shown
 from causalvad.world.stats import format_world_stats_compare
 
 RELIANCE = (("agents_swap", "agents swapped"), ("agents_zero", "agents zeroed"), ("map_swap", "map swapped"),

@@ -37,8 +37,8 @@ from pathlib import Path
 from causalvad.atomic import atomic_write_text
 from causalvad.audit.run import AuditConfig, run_audit, save_audit
 from causalvad.config import ConfigError, apply_overrides
-from causalvad.filenames import seed_stem
 from causalvad.engine.run_config import PRESETS, run_preset
+from causalvad.filenames import seed_stem
 from causalvad.reproduce.controls import stage_log
 from causalvad.reproduce.parallel_training import TrainingJob
 from causalvad.reproduce.seed_stats import HORIZONS, mean_std, planning_cell, split_std

@@ -12,7 +12,9 @@ Reads only tables.json's blocks (``main``, ``testbed``, ``verdicts``, ``closed_l
 
 from __future__ import annotations
 
-from causalvad.eval.verdicts import MIN_SEEDS, not_judged, shown, bite_verdict
+import math
+
+from causalvad.eval.verdicts import MIN_SEEDS, bite_verdict, not_judged, shown
 
 SMOKE_PRESETS = ("smoke",)
 
@@ -31,14 +33,15 @@ def smoke_lines(meta: dict) -> list[str]:
     steps = training_steps(meta)
     trained = (f"each model trained {steps[0]} step{'s' if steps[0] != 1 else ''}" if len(steps) == 1 else
                f"models trained {steps[0]}–{steps[-1]} steps" if steps else "models trained a few steps")
-    return [f"> **Smoke run** (preset `{meta['preset']}`: {trained} on a tiny world). It checks that the pipeline "
-            "runs end to end; its numbers say nothing about the methods. Use `--preset nano` (or larger) for results.", ""]
+    warning = (f"> **Smoke run** (preset `{meta['preset']}`: {trained} on a tiny world). It checks that the pipeline "
+               "runs end to end; its numbers say nothing about the methods. Use `--preset nano` (or larger) for results.")
+    return [warning, ""]
 
 
 def _l2(tables: dict, method: str) -> str | None:
     cell = (tables.get("main") or {}).get(method) or {}
     value = (cell.get("L2") or {}).get("avg")
-    return None if value is None or value != value else f"{method} {value:.3f} m"
+    return None if value is None or math.isnan(value) else f"{method} {value:.3f} m"
 
 
 def _driving(tables: dict, method: str) -> str | None:

@@ -1,7 +1,7 @@
 """The head of report.md (reproduce/report_summary.py, report.py) on hand-built tables: a smoke
 run says so first, verdicts below 3 seeds read 'not judged' and are never bold."""
 
-from causalvad.eval.verdicts import not_judged, shown, bite_verdict
+from causalvad.eval.verdicts import bite_verdict, not_judged, shown
 from causalvad.reproduce.audit_report import audit_lines
 from causalvad.reproduce.closed_loop_tables import paired_lines
 from causalvad.reproduce.report import write_report
