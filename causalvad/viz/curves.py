@@ -3,8 +3,10 @@
 Choices: ``plot_training_curves`` draws one panel per key in ``keys`` present in any log; steps
 sorted, the last record of a repeated step wins (a resumed run); a final line without its
 newline is a record still being written and is skipped; losses on a log y axis when all are
-positive. ``plot_robustness`` draws grouped bars, conditions in first-seen order; a missing or
-NaN value is left empty and marked "n/a" (e.g. a baseline a suite does not apply to).
+positive, labelled in plain numbers. ``plot_robustness`` draws grouped bars, conditions in
+first-seen order; a missing or NaN value is left empty and marked "n/a" (e.g. a baseline a suite
+does not apply to); a bar that would squash the rest is clipped and marked with its true value
+(``viz.axes``). Legends stand beside the axes, never over the data.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from causalvad.viz.axes import bar_cap, clipped, legend_beside, mark_clipped, readable_log_axis, wrap_title
 from causalvad.viz.style import check_png_path, method_color, new_figure, save_figure
 
 
@@ -83,12 +86,13 @@ def plot_training_curves(logs: Mapping[str, str | os.PathLike], path,
                 all_values.append(values)
         if all_values and np.concatenate(all_values).min() > 0 and key.startswith("loss/"):
             ax.set_yscale("log")
-        ax.set_title(key, fontsize=9)
+            readable_log_axis(ax)  # plain 2, 5, 10, 20 labels, never "3.8x10^1"
+        ax.set_title(wrap_title(key), fontsize=9)
         ax.set_xlabel("step", fontsize=8)
         ax.set_ylabel(key + (" (m)" if key == "val/plan_l2" else ""), fontsize=8)
         ax.tick_params(which="both", labelsize=7)  # after set_yscale, so the log axis' minor labels match
         ax.grid(True, lw=0.3, alpha=0.5)
-        ax.legend(fontsize=7)
+    legend_beside(axes[-1])  # one legend, right of the last panel: the runs are the same in every panel
     fig.tight_layout()
     return save_figure(fig, path)
 
@@ -98,9 +102,17 @@ def plot_robustness(table: Mapping[str, Mapping[str, float]], path, xlabel: str,
 
     table: method -> condition -> value, e.g. {"VAD": {"x0.0": 1.2, "x0.5": 0.9}, "CausalVAD": {...}}.
     Conditions keep their first-seen order; a missing or NaN value leaves its bar out, marked "n/a".
+    A bar more than 3x every other (``viz.axes.bar_cap``) is clipped and carries its true value.
     """
     path = check_png_path(path)
-    where = f"plot_robustness({path.name})"
+    fig = new_figure(1.0, 1.0)
+    robustness_axes(fig, table, xlabel, ylabel, title, where=f"plot_robustness({path.name})")
+    return save_figure(fig, path)
+
+
+def robustness_axes(fig, table: Mapping[str, Mapping[str, float]], xlabel: str, ylabel: str, title: str = "",
+                    where: str = "plot_robustness"):
+    """Draw ``plot_robustness``' bars on ``fig`` (resized to fit) and return its axes."""
     if not table:
         raise ValueError(f"{where}: table is empty, expected method -> condition -> value")
     conditions: list[str] = []
@@ -117,16 +129,20 @@ def plot_robustness(table: Mapping[str, Mapping[str, float]], path, xlabel: str,
 
     methods = list(table)
     width = 0.8 / len(methods)
-    fig = new_figure(max(4.0, 1.0 + 0.5 * len(conditions) * len(methods)), 3.6)
+    fig.set_size_inches(max(4.0, 1.0 + 0.5 * len(conditions) * len(methods)) + 1.2, 3.6)  # + the legend beside
     ax = fig.subplots()
     centres = np.arange(len(conditions), dtype=np.float64)
+    every = [table[m].get(c) for m in methods for c in conditions]
+    cap = bar_cap([np.nan if v is None else float(v) for v in every])
     for k, method in enumerate(methods):
         offsets = centres - 0.4 + width * (k + 0.5)
         values = [table[method].get(c) for c in conditions]
         heights = np.array([np.nan if v is None else float(v) for v in values])
         finite = np.isfinite(heights)
-        bars = ax.bar(offsets[finite], heights[finite], width=width * 0.95, color=method_color(method, methods), label=method)
-        ax.bar_label(bars, labels=[f"{h:.2f}" for h in heights[finite]], fontsize=6, padding=1)
+        drawn = clipped(heights[finite], cap)
+        bars = ax.bar(offsets[finite], drawn, width=width * 0.95, color=method_color(method, methods), label=method)
+        ax.bar_label(bars, labels=[f"{h:.2f}" if d == h else "" for h, d in zip(heights[finite], drawn)], fontsize=6, padding=1)
+        mark_clipped(ax, offsets[finite], heights[finite], cap)
         for x in offsets[~finite]:
             ax.text(x, 0.0, "n/a", ha="center", va="bottom", fontsize=6, color="0.4")
     ax.set_xticks(centres, conditions, fontsize=8)
@@ -135,9 +151,12 @@ def plot_robustness(table: Mapping[str, Mapping[str, float]], path, xlabel: str,
     ax.set_ylabel(ylabel, fontsize=8)
     ax.tick_params(axis="y", labelsize=7)
     ax.margins(y=0.15)
+    if cap is not None:
+        ax.set_ylim(0, cap * 1.25)
+        ax.set_ylabel(f"{ylabel} (clipped at {cap:.2f}: ▲ true value)", fontsize=8)
     ax.grid(True, axis="y", lw=0.3, alpha=0.5)
-    ax.legend(fontsize=7)
+    legend_beside(ax)
     if title:
-        ax.set_title(title, fontsize=9)
+        ax.set_title(wrap_title(title), fontsize=9)
     fig.tight_layout()
-    return save_figure(fig, path)
+    return ax

@@ -21,7 +21,7 @@ Choices (not given by the paper; each is a keyword argument where it matters):
 - plot_plans: ``layout="side_by_side"`` (default) draws one row per scene and one panel per
   method, each with the expert future and that method's plan; ``layout="overlay"`` draws one
   panel per scene with every plan. Each plan's legend entry carries its L2 to the expert (mean
-  over valid steps, metres).
+  over valid steps, metres); the legend stands below its panel, titles are wrapped.
 - plot_attention: a predicted box is drawn when its score >= ``min_score`` (0.2) or its weight is
   among the ``top_k`` (5) largest; fill opacity and colour are weight / max weight.
 """
@@ -53,6 +53,7 @@ from causalvad.geometry import (
     Y_MIN,
 )
 from causalvad.geometry import box_corners as geometry_box_corners
+from causalvad.viz.axes import wrap_title
 from causalvad.viz.style import METHOD_COLORS, check_png_path, checked_array, method_color, new_figure, save_figure
 
 EGO_LENGTH_M, EGO_WIDTH_M = 4.084, 1.85
@@ -181,11 +182,12 @@ def plot_plans(samples: Sequence[DrivingSample], plans: Mapping[str, np.ndarray]
                 plan = arrays[name][row]
                 l2 = mean_l2_to_expert(plan, sample.ego_future, sample.ego_future_mask)
                 _draw_trajectory(ax, plan, method_color(name, methods), f"{name} (L2 {l2:.2f} m)")
-            ax.legend(loc="lower right", fontsize=6, framealpha=0.8)
+            below = -0.09 if row == len(samples) - 1 else -0.02  # under the scene (and its x label), never over it
+            ax.legend(loc="upper center", bbox_to_anchor=(0.5, below), fontsize=6, frameon=False)
             heading = titles[row] if titles is not None else sample.token
             if layout == "side_by_side":  # the scene's name on its first panel, the method on each
                 heading = f"{heading} | {group[0]}" if col == 0 else group[0]
-            ax.set_title(f"{heading}\ncommand: {_command_name(sample.command)}", fontsize=8)
+            ax.set_title(wrap_title(f"{heading}\ncommand: {_command_name(sample.command)}", 34), fontsize=8)
             if row == len(samples) - 1:
                 ax.set_xlabel("x (m, right)", fontsize=7)
             if col == 0:
@@ -261,6 +263,6 @@ def plot_attention(sample: DrivingSample, ego_agent_attention, det_boxes, det_sc
         bar.set_label("attention weight", fontsize=7)
         bar.ax.tick_params(labelsize=6)
     heading = title or sample.token
-    fig.suptitle(f"{heading} | command: {_command_name(sample.command)}", fontsize=9)
+    fig.suptitle(wrap_title(f"{heading} | command: {_command_name(sample.command)}", 70), fontsize=9)
     fig.tight_layout()
     return save_figure(fig, path)

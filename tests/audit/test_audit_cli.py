@@ -120,3 +120,16 @@ def test_audit_compare_prints_the_differences_testbed_and_verdicts(world_run_pai
     assert "--reference 'X' is not among the planners" in capsys.readouterr().err
     assert main(["audit-compare", "--reference", "VAD", "--planner", f"VAD={tmp_path / 'missing.json'}"]) == 1
     assert "missing.json does not exist" in capsys.readouterr().err
+
+
+def test_the_audit_panels_clip_a_squashing_bar_and_wrap_their_titles():
+    from causalvad.audit.figure import _panel
+    from causalvad.viz.style import new_figure
+
+    fig = new_figure(4, 3)
+    ax = fig.subplots()
+    cells = {"jaywalker": {"VAD": {"mean": 30.0, "ci": [29.0, 31.0]}}, "cut_in": {"VAD": {"mean": 1.0, "ci": [0.5, 1.5]}},
+             "lead_braking": {"VAD": {"mean": 0.5, "ci": [None, None]}}}
+    _panel(ax, "causal response error (m) " * 3, cells, ["VAD"])
+    assert ax.get_ylim()[1] == pytest.approx(3.0 * 1.25) and any(t.get_text() == "▲ 30.000" for t in ax.texts)
+    assert "\n" in ax.get_title()  # a long title is wrapped, not cut

@@ -195,3 +195,37 @@ def test_plot_robustness_rejects_bad_tables(tmp_path):
     with pytest.raises(ValueError, match=r"table\['VAD'\] is float"):
         plot_robustness({"VAD": 1.0}, tmp_path / "r.png", "x", "y")
     assert not os.path.exists(tmp_path / "r.png")
+
+
+def test_a_log_axis_is_labelled_in_plain_numbers():
+    from causalvad.viz.axes import plain_number, readable_log_axis
+    from causalvad.viz.style import new_figure
+
+    assert [plain_number(v) for v in (38.0, 0.05, 20000.0, 1.0)] == ["38", "0.05", "20000", "1"]
+    fig = new_figure(3, 3)
+    ax = fig.subplots()
+    ax.plot([1, 2, 3], [0.8, 4.0, 38.0])
+    ax.set_yscale("log")
+    readable_log_axis(ax)
+    fig.canvas.draw()
+    labels = [t.get_text() for t in ax.get_yticklabels(minor=False) + ax.get_yticklabels(minor=True) if t.get_text()]
+    assert {"1", "2", "5", "10", "20"} <= set(labels)
+    assert not any(c in "".join(labels) for c in "×^$")  # no "3.8×10¹"
+
+
+def test_one_tall_bar_is_clipped_and_marked_and_the_rest_stay_readable():
+    from causalvad.viz.axes import bar_cap
+    from causalvad.viz.curves import robustness_axes
+    from causalvad.viz.style import new_figure
+
+    assert bar_cap([1.0, 2.0, 40.0]) == pytest.approx(6.0)  # 3x the next tallest
+    assert bar_cap([1.0, 2.0, 5.0]) is None and bar_cap([7.0]) is None and bar_cap([1.0, float("nan"), 9.0]) == 3.0
+    fig = new_figure(1, 1)
+    ax = robustness_axes(fig, {"VAD": {"x0": 40.0, "x1": 1.0}, "CausalVAD": {"x0": 2.0, "x1": 1.5}}, "ego velocity", "L2 (m)")
+    assert ax.get_ylim()[1] == pytest.approx(6.0 * 1.25)
+    assert max(p.get_height() for p in ax.patches) == pytest.approx(6.0)
+    assert any(t.get_text() == "▲ 40.00" for t in ax.texts) and "clipped at 6.00" in ax.get_ylabel()
+    fig.canvas.draw()
+    legend, box = ax.get_legend().get_window_extent(), ax.get_window_extent()
+    assert legend.x0 >= box.x1  # beside the bars, not over them
+
