@@ -14,7 +14,7 @@ one would squash the rest, titles wrapped so they are not cut, legends beside th
 from __future__ import annotations
 
 import textwrap
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 from matplotlib.ticker import FuncFormatter, LogLocator

@@ -19,7 +19,14 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from causalvad.viz.axes import bar_cap, clipped, legend_beside, mark_clipped, readable_log_axis, wrap_title
+from causalvad.viz.axes import (
+    bar_cap,
+    clipped,
+    legend_beside,
+    mark_clipped,
+    readable_log_axis,
+    wrap_title,
+)
 from causalvad.viz.style import check_png_path, method_color, new_figure, save_figure
 
 
