@@ -157,7 +157,9 @@ class DrivingEnv(gym.Env):
         plan = check_plan(np.asarray(action, dtype=np.float64), "DrivingEnv.step action")
         plan = np.clip(plan, -PLAN_LIMIT, PLAN_LIMIT)
         tracker = PlanTracker(plan, self.state)
-        self.plans.append({"step": int(self.step_index), "plan_global": tracker.path.tolist()})
+        # what a video frame shows beside the plan: the route's progress and off-lane share so far
+        self.plans.append({"step": int(self.step_index), "plan_global": tracker.path.tolist(),
+                           "route_completion": self.monitor.route_completion, "outside_share": self.monitor.outside_share})
         path = self.route.sim.scene.route
         before = self.monitor.on_road_progress
         new = []

@@ -184,3 +184,31 @@ def test_the_progress_bar_names_the_planner_not_its_class(raster_world, capsys):
     run_drive(raster_world, "val", planner, routes=1, duration_s=5.0, pdms_every_s=0.0, progress=True, label="VAD-s0")
     err = capsys.readouterr().err
     assert "drive VAD-s0 on val" in err and type(planner).__name__ not in err
+
+
+def test_a_video_frame_shows_the_running_score_and_marks_infractions(raster_world):
+    from matplotlib.figure import Figure
+
+    from causalvad.sim.env import DrivingEnv
+    from causalvad.sim.video import COLOURS, frame_score, route_frames, status_text
+
+    crash, off = {"kind": "collision_vehicle", "time_s": 1.0, "xy": [3.0, 4.0]}, {"kind": "off_road", "time_s": 5.0}
+    score = frame_score({"route_completion": 0.5, "outside_share": 0.2}, [crash, off], time_s=2.0)
+    assert score["ds"] == pytest.approx(100 * 0.5 * 0.6 * 0.8) and score["infractions"] == [crash]  # off-road comes later
+    assert frame_score({"route_completion": 0.5, "outside_share": 0.2}, [], 2.0, legacy=True)["ds"] == pytest.approx(50.0)
+    assert status_text("r", 2.0, 7.5, score).endswith("DS so far 24.0  RC 50 %  infractions 1, last collision vehicle")
+    assert COLOURS["ego"] != COLOURS["trail"] and COLOURS["plan"] not in (COLOURS["ego"], COLOURS["trail"])
+
+    env = DrivingEnv(raster_world, "val", duration_s=5.0)
+    env.reset(seed=2)
+    for _ in range(3):
+        env.step(np.zeros((6, 2), dtype=np.float32))
+    t0 = env.plans[0]["step"] * env.route.dt
+    env.monitor.infractions.append({"kind": "collision_vehicle", "time_s": t0, "xy": [1.0, 2.0]})
+    fig = Figure(figsize=(4.5, 5.4))
+    draw, count = route_frames(env, fig)
+    artists = draw(count - 1)
+    plan_line, marks, title = artists[-3], artists[-2], artists[-1]
+    assert count == 3 and "DS so far" in title.get_text() and "infractions 1" in title.get_text()
+    assert list(marks.get_xdata()) == [1.0] and plan_line.get_zorder() > artists[len(env.tracks.labels)].get_zorder()
+    assert [t.get_text() for t in fig.legends[0].get_texts()] == ["ego", "ego trail", "plan (3 s)", "agents", "infraction"]
