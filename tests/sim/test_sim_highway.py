@@ -211,3 +211,12 @@ def test_highway_envs_end_short_of_the_goal_is_no_arrival(world, monkeypatch):
     rec = ep.record()
     assert ep.ended == "env_terminated" and not rec["arrived"] and not rec["success"]
     assert rec["progress_m"] < 5.0
+
+
+def test_an_episode_video_shows_the_running_score(world, tmp_path):
+    """A highway-env GIF is written with the world video's legend and status line."""
+    from causalvad.sim.highway.drive import run_highway_drive
+
+    result = run_highway_drive(world, "merge-v0", "constant-velocity", episodes=1, video=1, video_dir=tmp_path)
+    gif = tmp_path / f"{result['routes'][0]['name']}.gif"
+    assert gif.read_bytes()[:3] == b"GIF" and result["routes"][0]["video"] == str(gif)

@@ -217,7 +217,8 @@ class HighwayEpisode:
         objs = [o for o in list(self.env.road.vehicles) + list(self.env.road.objects) if o is not self.ego]
         self.frames.append({"t": round(self.step_index * self.dt, 2), "ego": [self.state.x, self.state.y, self.state.yaw],
                             "objects": [[*hw_to_global(o.position).tolist(), -float(o.heading), o.WIDTH, o.LENGTH] for o in objs],
-                            "plan_global": None if plan_global is None else plan_global.tolist()})
+                            "plan_global": None if plan_global is None else plan_global.tolist(),
+                            "route_completion": self.route_completion, "speed": float(self.state.speed)})  # the video's status
 
 
 def _place(state: EgoState) -> list:
