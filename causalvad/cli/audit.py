@@ -14,7 +14,7 @@ from causalvad.audit.mediation import site_mediation, summarize_mediation
 from causalvad.audit.run import AuditConfig, run_audit, save_audit
 from causalvad.cli.common import add_command, count, fit_named_baseline, parse_planners
 from causalvad.data.store import open_store
-from causalvad.eval.verdicts import claim_verdicts, testbed_bites, bite_verdict, verdict_lines
+from causalvad.eval.verdicts import bite_verdict, claim_verdicts, testbed_bites, verdict_lines
 
 AUDIT_DESCRIPTION = (
     "The causal audit of one planner: brake recall / false-brake rate / balanced event score / key-frame L2 on val "
