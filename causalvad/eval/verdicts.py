@@ -199,5 +199,5 @@ def verdict_lines(verdicts: list[dict]) -> list[str]:
     if not verdicts:
         return []
     lines = [f"paper claims, {verdicts[0]['planner']} against {verdicts[0]['reference']}:"]
-    return lines + [f"  {v['verdict']:<28} {v['claim']} ({v['better']} better, {v['worse']} worse of {len(v['items'])})"
+    return lines + [f"  {v['verdict']:<30} {v['claim']} ({v['better']} better, {v['worse']} worse of {len(v['items'])})"
                     for v in verdicts]
