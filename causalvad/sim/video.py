@@ -71,7 +71,7 @@ def route_frames(env, fig):
     yaw = np.asarray(hist["yaw"])
     legacy = route.rules.off_road == "box_corner"
     infractions = list(env.monitor.infractions)
-    ax = fig.add_axes((0.02, 0.17, 0.96, 0.72))
+    ax = fig.add_axes((0.02, 0.10, 0.96, 0.79))
     for el in route.sim.scene.road.elements:
         ax.plot(el.points[:, 0], el.points[:, 1], color=PAINT.get(el.paint, "k"), lw=0.8, zorder=1)
     ax.set_aspect("equal")
@@ -121,7 +121,7 @@ def write_route_video(env, path, fps: int = 4) -> Path:
     path = Path(path)
     if path.suffix not in (".gif", ".mp4"):
         raise ValueError(f"--video output {path}: expected a .gif or .mp4 file name")
-    fig = plt.figure(figsize=(4.5, 5.4), dpi=80)
+    fig = plt.figure(figsize=(4.5, 5.2), dpi=80)
     draw, count = route_frames(env, fig)
     anim = FuncAnimation(fig, draw, frames=count, blit=False)
     writer = PillowWriter(fps=fps) if path.suffix == ".gif" else FFMpegWriter(fps=fps)

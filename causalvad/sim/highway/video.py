@@ -34,8 +34,8 @@ def write_episode_video(episode, path, fps: int = 4) -> Path:
     frames = episode.frames
     if not frames:
         raise ValueError(f"episode {episode.name}: no frames to draw (was it driven?)")
-    fig = plt.figure(figsize=(4.5, 5.4), dpi=80)
-    ax = fig.add_axes((0.02, 0.17, 0.96, 0.72))
+    fig = plt.figure(figsize=(4.5, 5.2), dpi=80)
+    ax = fig.add_axes((0.02, 0.10, 0.96, 0.79))
     for _, paint, pts in episode.observer.lines:
         ax.plot(pts[:, 0], pts[:, 1], color=PAINT.get(paint, "k"), lw=0.8, zorder=1)
     ax.set_aspect("equal")
