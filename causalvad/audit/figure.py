@@ -6,7 +6,7 @@
 
 Input is ``compare_audits``' result (one audit of one planner is a comparison of one). Bars are the
 planners' means over seeds, whiskers their bootstrap intervals; a planner without the metric gets
-no bar. In the two metre panels a bar more than 3x every other is clipped and carries its true
+no bar. In the two metre panels a bar more than 5x the median bar is clipped and carries its true
 value (``viz.axes``); the legend stands below the panels. Drawn on its own Agg ``Figure`` (no
 pyplot state) and written atomically as PNG.
 """
@@ -42,7 +42,7 @@ def _cells(comparison: dict, head: str, metric: str) -> dict:
 
 
 def _panel(ax, title: str, cells: dict, planners: list, clip: bool = True) -> None:
-    """One panel's grouped bars; ``clip``: a bar more than 3x every other is clipped at that
+    """One panel's grouped bars; ``clip``: a bar more than 5x the median bar is clipped at that
     height and carries its true value (``viz.axes.bar_cap``), its whisker cut at the cap."""
     ax.set_title(wrap_title(title, 40), fontsize=10)
     if not cells:

@@ -3,8 +3,9 @@ one would squash the rest, titles wrapped so they are not cut, legends beside th
 
 * ``readable_log_axis``: a log axis labelled 0.5, 1, 2, 5, 10, 20, 50 ... in plain numbers
   (matplotlib's default writes minor ticks as "3.8×10¹").
-* ``bar_cap``: the height above which a bar is clipped: ``CLIP_FACTOR`` (3) times the tallest
-  of the other bars, when the tallest bar exceeds it; else None (nothing clipped).
+* ``bar_cap``: the height above which a bar is clipped: ``CLIP_FACTOR`` (5) times the median
+  bar, when at least 3 bars are drawn and the tallest exceeds it; else None (nothing clipped).
+  The median, not the next tallest, so that two tall bars of one category are clipped too.
 * ``mark_clipped``: writes the true value over each clipped bar, with an arrow, so a clipped bar
   is never read as its drawn height.
 * ``wrap_title``: a title broken into lines of at most ``width`` characters.
@@ -19,7 +20,7 @@ from collections.abc import Sequence
 import numpy as np
 from matplotlib.ticker import FuncFormatter, LogLocator
 
-CLIP_FACTOR = 3.0  # a bar taller than 3x every other bar is clipped to that height
+CLIP_FACTOR = 5.0  # a bar taller than 5x the median bar is clipped to that height
 
 
 def plain_number(value: float, _pos=None) -> str:
@@ -41,11 +42,11 @@ def readable_log_axis(ax, axis: str = "y") -> None:
 def bar_cap(heights: Sequence[float], factor: float = CLIP_FACTOR) -> float | None:
     """The height to clip bars at (see the module doc); None when no bar squashes the rest.
     Heights: any finite numbers (NaN ignored); only positive ones count."""
-    values = np.sort(np.asarray([h for h in heights if h is not None and np.isfinite(h) and h > 0], dtype=np.float64))
-    if values.size < 2:
+    values = np.asarray([h for h in heights if h is not None and np.isfinite(h) and h > 0], dtype=np.float64)
+    if values.size < 3:
         return None
-    cap = factor * values[-2]
-    return float(cap) if values[-1] > cap else None
+    cap = factor * float(np.median(values))
+    return cap if values.max() > cap else None
 
 
 def clipped(heights: Sequence[float], cap: float | None) -> np.ndarray:

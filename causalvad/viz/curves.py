@@ -109,7 +109,7 @@ def plot_robustness(table: Mapping[str, Mapping[str, float]], path, xlabel: str,
 
     table: method -> condition -> value, e.g. {"VAD": {"x0.0": 1.2, "x0.5": 0.9}, "CausalVAD": {...}}.
     Conditions keep their first-seen order; a missing or NaN value leaves its bar out, marked "n/a".
-    A bar more than 3x every other (``viz.axes.bar_cap``) is clipped and carries its true value.
+    A bar more than 5x the median bar (``viz.axes.bar_cap``) is clipped and carries its true value.
     """
     path = check_png_path(path)
     fig = new_figure(1.0, 1.0)

@@ -131,5 +131,5 @@ def test_the_audit_panels_clip_a_squashing_bar_and_wrap_their_titles():
     cells = {"jaywalker": {"VAD": {"mean": 30.0, "ci": [29.0, 31.0]}}, "cut_in": {"VAD": {"mean": 1.0, "ci": [0.5, 1.5]}},
              "lead_braking": {"VAD": {"mean": 0.5, "ci": [None, None]}}}
     _panel(ax, "causal response error (m) " * 3, cells, ["VAD"])
-    assert ax.get_ylim()[1] == pytest.approx(3.0 * 1.25) and any(t.get_text() == "▲ 30.000" for t in ax.texts)
+    assert ax.get_ylim()[1] == pytest.approx(5.0 * 1.25) and any(t.get_text() == "▲ 30.000" for t in ax.texts)
     assert "\n" in ax.get_title()  # a long title is wrapped, not cut

@@ -218,13 +218,14 @@ def test_one_tall_bar_is_clipped_and_marked_and_the_rest_stay_readable():
     from causalvad.viz.curves import robustness_axes
     from causalvad.viz.style import new_figure
 
-    assert bar_cap([1.0, 2.0, 40.0]) == pytest.approx(6.0)  # 3x the next tallest
-    assert bar_cap([1.0, 2.0, 5.0]) is None and bar_cap([7.0]) is None and bar_cap([1.0, float("nan"), 9.0]) == 3.0
+    assert bar_cap([1.0, 2.0, 40.0]) == pytest.approx(10.0)  # 5x the median bar
+    assert bar_cap([0.7, 0.8, 1.0, 24.0, 30.0]) == pytest.approx(5.0)  # two tall bars of one category: both clipped
+    assert bar_cap([1.0, 2.0, 5.0]) is None and bar_cap([1.0, 40.0]) is None and bar_cap([1.0, float("nan"), 9.0]) is None
     fig = new_figure(1, 1)
     ax = robustness_axes(fig, {"VAD": {"x0": 40.0, "x1": 1.0}, "CausalVAD": {"x0": 2.0, "x1": 1.5}}, "ego velocity", "L2 (m)")
-    assert ax.get_ylim()[1] == pytest.approx(6.0 * 1.25)
-    assert max(p.get_height() for p in ax.patches) == pytest.approx(6.0)
-    assert any(t.get_text() == "▲ 40.00" for t in ax.texts) and "clipped at 6.00" in ax.get_ylabel()
+    assert ax.get_ylim()[1] == pytest.approx(8.75 * 1.25)  # median of 1, 1.5, 2, 40 is 1.75
+    assert max(p.get_height() for p in ax.patches) == pytest.approx(8.75)
+    assert any(t.get_text() == "▲ 40.00" for t in ax.texts) and "clipped at 8.75" in ax.get_ylabel()
     fig.canvas.draw()
     legend, box = ax.get_legend().get_window_extent(), ax.get_window_extent()
     assert legend.x0 >= box.x1  # beside the bars, not over them
