@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 
-from causalvad.eval.verdicts import MIN_SEEDS, bite_verdict, not_judged, shown
+from causalvad.eval.verdicts import MIN_SEEDS, bite_verdict, shown
 
 SMOKE_PRESETS = ("smoke",)
 
@@ -59,8 +59,8 @@ def summary_lines(tables: dict, meta: dict) -> list[str]:
     seeds = int(meta.get("seeds") or 1)
     lines = ["## Summary", "", *smoke_lines(meta)]
     if seeds < MIN_SEEDS:
-        lines.append(f"- **{seeds} seed{'s' if seeds != 1 else ''} per planner**: no verdict between the learned planners "
-                     f"is judged ({not_judged(seeds)}); `--seeds {MIN_SEEDS}` gives intervals over trainings.")
+        lines.append(f"- **{seeds} seed{'s' if seeds != 1 else ''} per planner**: nothing between the learned planners is "
+                     f"judged ({MIN_SEEDS} seeds needed); `--seeds {MIN_SEEDS}` gives intervals over trainings.")
     else:
         lines.append(f"- {seeds} seeds per planner; verdicts by the 95 % interval of the paired difference.")
     testbed = tables.get("testbed")
