@@ -182,7 +182,7 @@ def plot_plans(samples: Sequence[DrivingSample], plans: Mapping[str, np.ndarray]
                 plan = arrays[name][row]
                 l2 = mean_l2_to_expert(plan, sample.ego_future, sample.ego_future_mask)
                 _draw_trajectory(ax, plan, method_color(name, methods), f"{name} (L2 {l2:.2f} m)")
-            below = -0.09 if row == len(samples) - 1 else -0.02  # under the scene (and its x label), never over it
+            below = -0.13 if row == len(samples) - 1 else -0.07  # under the tick labels (and the x label), off the scene
             ax.legend(loc="upper center", bbox_to_anchor=(0.5, below), fontsize=6, frameon=False)
             heading = titles[row] if titles is not None else sample.token
             if layout == "side_by_side":  # the scene's name on its first panel, the method on each
