@@ -15,7 +15,7 @@ from causalvad.cli.common import add_command, count, fit_named_baseline, parse_p
 from causalvad.data.fingerprint import world_record
 from causalvad.data.store import open_store
 from causalvad.eval.family_bite import family_bite, family_bite_lines
-from causalvad.eval.verdicts import claim_verdicts, testbed_bites, verdict_lines
+from causalvad.eval.verdicts import bite_verdict, claim_verdicts, testbed_bites, verdict_lines
 from causalvad.jsonfile import write_json
 
 AUDIT_DESCRIPTION = (
@@ -229,8 +229,7 @@ def _cmd_compare(args) -> int:
         won, of = testbed["better"], testbed["of"]
         print(f"\ntestbed: {args.control} better than {args.reference} on {won['suites']}/{of['suites']} suites, "
               f"{won['causal']}/{of['causal']} causes, {won['spurious']}/{of['spurious']} spurious interventions "
-              f"({testbed['seeds']} seeds): {'bites' if testbed['bites'] else 'does not bite'}"
-              + ("" if testbed["judged"] else " (not judged: fewer than 3 seeds)"))
+              f"({testbed['seeds']} seeds): {bite_verdict(testbed)}")
     if args.interventional is not None:
         bite = family_bite(comparison, interventional=args.interventional, oracle=args.control)
         candidates = args.gap_of or ([args.claims_of] if args.claims_of in planners else [])

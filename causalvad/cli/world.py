@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from causalvad.cli.common import add_command
+from causalvad.cli.common import add_command, add_data_argument
 from causalvad.config import apply_overrides
 from causalvad.data.out_folder import check_out_folder
 from causalvad.data.store import open_store
@@ -28,13 +28,13 @@ def register(sub) -> None:
     p.add_argument("overrides", nargs="*", help="world knobs as key=value, e.g. ego_inertia=0.5 straight_bias=0")
 
     p = add_command(sub, "world-stats", _cmd_world_stats, help="print the confounding statistics of each split of a store")
-    p.add_argument("data", help="store folder")
+    add_data_argument(p, "store folder")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     p.add_argument("--compare", metavar="DATA_B", default=None,
                    help="a second store: print both side by side (columns A train, B train, A val, B val, ...)")
 
     p = add_command(sub, "show", _cmd_show, help="plot one sample: BEV (map, boxes, futures, ego plan) beside its cameras")
-    p.add_argument("data", help="store folder")
+    add_data_argument(p, "store folder")
     p.add_argument("--split", default="val", help="split to read (default val)")
     p.add_argument("--index", type=int, default=0, help="sample index in the split (negative counts from the end)")
     p.add_argument("--out", required=True, help="PNG file")
@@ -61,6 +61,24 @@ def register(sub) -> None:
                                                 "key_frame=2 (fields of causalvad.world.pairs.PairsConfig)")
 
 
+# The interventions' expert response is the MAX over the 6 future steps of the distance between the
+# two arms' experts (world.pairs.expert_response, pairs.json 'expert_response_m'); the audit's
+# responses are MEANS over the steps. The printed labels say which.
+MAX_RESPONSE_LABEL = "max expert response over steps (m), mean over pairs"
+
+
+def pairs_table(summary: dict) -> str:
+    """The table `interventions` prints from pairs.json's summary: per intervention its kind, pairs
+    kept, attempts, the expert's response (``MAX_RESPONSE_LABEL``) and the drops by reason."""
+    head = MAX_RESPONSE_LABEL
+    lines = [f"{'intervention':<22}{'kind':<10}{'pairs':>6}{'attempts':>10}  {head}  dropped"]
+    for name, e in summary["interventions"].items():
+        drops = ", ".join(f"{r} {n}" for r, n in e["dropped"].items()) or "-"
+        lines.append(f"{name:<22}{e['kind']:<10}{e['pairs']:>6}{e['attempts']:>10}  "
+                     f"{e['expert_response_m']['mean']:>{len(head)}.3f}  {drops}")
+    return "\n".join(lines)
+
+
 def _cmd_generate(args) -> int:
     if args.seed is not None and args.seed < 0:
         raise ValueError(f"--seed is {args.seed}; expected 0 or a positive integer")
@@ -75,11 +93,12 @@ def _cmd_generate(args) -> int:
 
 
 def _cmd_world_stats(args) -> int:
+    data = args.resolve_data(args)
     if args.compare is not None:
-        compared = compare_world_stats(args.data, args.compare)
+        compared = compare_world_stats(data, args.compare)
         print(dumps(compared, indent=1) if args.json else format_world_stats_compare(compared))
         return 0
-    stats = world_stats(args.data)
+    stats = world_stats(data)
     print(dumps(stats, indent=1) if args.json else format_world_stats(stats))
     return 0
 
@@ -87,9 +106,10 @@ def _cmd_world_stats(args) -> int:
 def _cmd_show(args) -> int:
     from causalvad.viz.sample_plot import plot_sample  # heavy: matplotlib
 
-    store = open_store(args.data, args.split)
+    data = args.resolve_data(args)
+    store = open_store(data, args.split)
     if not -len(store) <= args.index < len(store):
-        raise ValueError(f"--index {args.index} is out of range: split {args.split!r} of {args.data} has {len(store)} "
+        raise ValueError(f"--index {args.index} is out of range: split {args.split!r} of {data} has {len(store)} "
                          f"samples (indices 0..{len(store) - 1})")
     plot_sample(store[args.index], args.out)
     print(f"wrote {args.out}")
@@ -98,7 +118,7 @@ def _cmd_show(args) -> int:
 
 def _cmd_interventions(args) -> int:
     from causalvad.world.pairs import check_interventions, pairs_preset  # heavy: the world's simulator (scipy, shapely)
-    from causalvad.world.pairs_store import format_pairs_table, generate_pairs  # heavy: scipy, shapely
+    from causalvad.world.pairs_store import generate_pairs  # heavy: scipy, shapely
 
     for flag, value in (("--pairs", args.pairs), ("--workers", args.workers)):
         if value is not None and value < 1:
@@ -116,6 +136,6 @@ def _cmd_interventions(args) -> int:
     extra = ([f"pairs={args.pairs}"] if args.pairs is not None else []) + ([f"seed={args.seed}"] if args.seed is not None else [])
     pcfg = apply_overrides(pcfg, extra)
     summary = generate_pairs(args.data, args.out, pcfg, names, workers=args.workers, progress=not args.quiet)
-    print(format_pairs_table(summary))
+    print(pairs_table(summary))
     print(f"wrote {args.out}/pairs.json")
     return 0

@@ -4,7 +4,7 @@ both worlds' statistics side by side. Reads only tables.json's ``audit``, ``test
 
 from __future__ import annotations
 
-from causalvad.eval.verdicts import CAUSAL, SPURIOUS, SUITES
+from causalvad.eval.verdicts import CAUSAL, SPURIOUS, SUITES, bite_verdict, shown
 from causalvad.world.stats import format_world_stats_compare
 
 RELIANCE = (("agents_swap", "agents swapped"), ("agents_zero", "agents zeroed"), ("map_swap", "map swapped"),
@@ -69,15 +69,15 @@ def audit_lines(tables: dict) -> list[str]:
             ("brake_recall", "brake recall"), ("false_brake_rate", "false-brake rate"),
             ("keyframe_l2", "key-frame L2 (m)"), ("l2", "L2, mean of 6 steps (m)"))]),
         "",
-        "### 8c: Causal interventions: response error ‖Δplan − Δexpert‖ (m, lower is better)",
+        "### 8c: Causal interventions: response error ‖Δplan − Δexpert‖, mean over the 6 steps (m, lower is better)",
         "",
         *_table(comparison, [(f"pairs/{c}/response_error", c) for c in CAUSAL]),
         "",
-        "### 8d: Causal interventions: response ratio ‖Δplan‖ / ‖Δexpert‖ (ideal 1)",
+        "### 8d: Causal interventions: response ratio, mean ‖Δplan‖ / mean ‖Δexpert‖ over the 6 steps (ideal 1)",
         "",
         *_table(comparison, [(f"pairs/{c}/response_ratio", c) for c in CAUSAL]),
         "",
-        "### 8e: Spurious interventions: sensitivity ‖Δplan‖ (m, ideal 0)",
+        "### 8e: Spurious interventions: sensitivity, mean ‖Δplan‖ over the 6 steps (m, ideal 0)",
         "",
         *_table(comparison, [(f"pairs/{s}/spurious_sensitivity", s) for s in SPURIOUS]),
         "",
@@ -96,9 +96,8 @@ def audit_lines(tables: dict) -> list[str]:
             f"beyond the 95 % interval on **{won['suites']} of {of['suites']}** counterfactual suites (balanced event score), "
             f"**{won['causal']} of {of['causal']}** causal interventions (response error) and **{won['spurious']} of "
             f"{of['spurious']}** spurious interventions (sensitivity). Needed: {need['suites_or_causal']} suites or causes, "
-            f"and {need['spurious']} spurious. Verdict: **{'the testbed bites' if testbed['bites'] else 'the testbed does not bite'}**"
-            + ("." if testbed.get("judged") else f" — not judged: {testbed.get('seeds')} seed(s), the check needs 3 "
-               "(one seed's interval holds the frames' noise only)."),
+            f"and {need['spurious']} spurious. Verdict: {shown(bite_verdict(testbed))}"
+            + ("." if testbed.get("judged") else ": one seed's interval holds the frames' noise only."),
             "",
         ]
     verdicts = tables.get("verdicts")
@@ -109,11 +108,11 @@ def audit_lines(tables: dict) -> list[str]:
             numbers = "; ".join(f"{it['metric'].split('/', 1)[1]}: Δ {it['diff']:+.3f} [{_num(it['ci'][0])}, {_num(it['ci'][1])}]"
                                 for it in v["items"][:3])
             more = f" (+{len(v['items']) - 3} more in tables.json)" if len(v["items"]) > 3 else ""
-            lines.append(f"| {v['claim']} | **{v['verdict']}** | {v['better']} / {v['worse']} / {len(v['items'])} | {numbers}{more} |")
+            lines.append(f"| {v['claim']} | {shown(v['verdict'])} | {v['better']} / {v['worse']} / {len(v['items'])} | {numbers}{more} |")
         lines.append("")
     compared = tables.get("world_compare")
     if compared:
-        lines += ["## The default world beside the oracle world (`causalvad world-stats A --compare B`)", "",
+        lines += ["## The default world beside the oracle world (`causalvad world-stats --data A --compare B`)", "",
                   "The marginals match and the confounding correlations are gone:", "", "```",
                   format_world_stats_compare(compared), "```", ""]
     return lines

@@ -45,6 +45,18 @@ def round_floats(x):
     return x
 
 
+def progress_label(planner_spec) -> str:
+    """A planner's name for a progress bar: a spec's last path part ('runs/vad-s0' -> 'vad-s0',
+    'ego-mlp' as it is), an object's ``label`` or ``spec`` attribute, else its class name."""
+    if isinstance(planner_spec, (str, Path)):
+        return Path(str(planner_spec).rstrip("/")).name or str(planner_spec)
+    for attr in ("label", "spec"):
+        value = getattr(planner_spec, attr, None)
+        if isinstance(value, (str, Path)) and str(value):
+            return progress_label(str(value))
+    return type(planner_spec).__name__
+
+
 def drive_route(env, planner, route) -> dict:
     """Drive one route closed loop, one planner call per step (the serial path) -> its record;
     the env keeps its history for a video."""
@@ -63,7 +75,8 @@ def drive_route(env, planner, route) -> dict:
 def run_drive(world, split: str, planner_spec, data_dir=None, routes: int = 10, reactive: bool = False,
               perturb: dict | None = None, replan_hz: float = 2.0, pdms_every_s: float = 2.0, first_route: int = 0,
               video: int = 0, video_dir=None, progress: bool = False, duration_s=None, seed: int = 0,
-              batch: int = 8, planner_batch: int | None = None, workers: int = 1, profile=None, pdms_profile=None) -> dict:
+              batch: int = 8, planner_batch: int | None = None, workers: int = 1, profile=None, pdms_profile=None,
+              label: str | None = None) -> dict:
     """Everything DRIVE.json holds (see the module doc).
 
     ``profile``: the driving rules (``profile.DrivingRules`` or a preset name: bench2drive, the
@@ -76,6 +89,7 @@ def run_drive(world, split: str, planner_spec, data_dir=None, routes: int = 10, 
     forward (default ``planners.PLANNER_BATCH`` = 1: every query alone, the serial path). It is
     recorded, since a learned planner's plans differ in the last float bits between sizes.
     ``workers`` > 1: routes sharded over that many processes (``sim.workers``; a spec only).
+    ``label``: the planner's name on the progress bar (default ``progress_label``).
     """
     from causalvad.sim.planners import PLANNER_BATCH, make_planner  # heavy: torch
     from causalvad.sim.vector import drive_many  # heavy: torch
@@ -96,7 +110,7 @@ def run_drive(world, split: str, planner_spec, data_dir=None, routes: int = 10, 
         planner, record, name = planner_spec, {"object": type(planner_spec).__name__}, type(planner_spec).__name__
     bar = None
     if progress:
-        bar = tqdm(total=routes, desc=f"drive {name} on {split}", unit="route")
+        bar = tqdm(total=routes, desc=f"drive {label or progress_label(planner_spec)} on {split}", unit="route")
     videos: dict[int, str] = {}
 
     def on_done(position, env, rec):
@@ -154,21 +168,24 @@ def write_drive_json(path, result: dict) -> None:
 
 
 def format_drive(result: dict) -> str:
-    """The printed summary of one DRIVE.json (the world's closed loop or highway-env's)."""
+    """The printed summary of one DRIVE.json (the world's closed loop or highway-env's): DS on
+    0..100, RC, SR and every other rate in % (DRIVE.json stores them as fractions)."""
     d, p = result["driving"], result["pdms"]
     lines = [f"closed loop: {result['planner']} on {result['split']} ({d['num_routes']} routes, "
              f"{'reactive' if result['reactive'] else 'non-reactive'}, perturb {result['perturb']}"
              + (", rules {} / PDMS {}".format(*profile_names(result)) if "profile" in result else "") + ")",
-             f"  DS {d['driving_score']:.2f}  RC {d['route_completion']:.3f}  SR {d['success_rate']:.3f}  "
+             f"  DS {d['driving_score']:.1f}  RC {100 * d['route_completion']:.1f} %  SR {100 * d['success_rate']:.1f} %  "
              f"infractions/route " + ", ".join(f"{k} {v:.2f}" for k, v in d["infractions_per_route"].items() if v)]
     if p.get("num_frames"):
         lines.append(f"  PDMS {p['pdms']:.4f}  NC {p['nc']:.3f}  DAC {p['dac']:.3f}  TTC {p['ttc']:.3f}  EP {p['ep']:.3f}  "
                      f"C {p['comfort']:.3f}  ({p['num_frames']} frames)")
     abilities = {k: v for k, v in d.get("abilities", {}).items() if v["num_routes"]}
     if abilities:
-        lines.append("  ability success: " + ", ".join(f"{k} {v['success_rate']:.2f} ({v['num_routes']})" for k, v in abilities.items()))
+        lines.append("  ability success (%): " + ", ".join(f"{k} {100 * v['success_rate']:.1f} ({v['num_routes']} routes)"
+                                                         for k, v in abilities.items()))
     if "inertia" in result:
         i = result["inertia"]
-        lines.append(f"  inertia: started within 3 s {i['start_rate']:.2f} of {i['num_routes']} routes, "
-                     f"false starts (off before the lead) {i['false_start_rate']:.2f}, mean time to start {i['mean_time_to_start_s']}")
+        lines.append(f"  inertia: started within 3 s {100 * i['start_rate']:.1f} % of {i['num_routes']} routes, "
+                     f"false starts (off before the lead) {100 * i['false_start_rate']:.1f} %, "
+                     f"mean time to start {i['mean_time_to_start_s']} s")
     return "\n".join(lines)

@@ -77,6 +77,15 @@ def test_constant_velocity_baseline_is_exact_on_a_constant_speed_store(store_dir
     assert result["planning"]["L2"]["avg"] == pytest.approx(0.0, abs=1e-6)
 
 
+def test_a_perturbed_evaluation_says_so_in_its_header(store_dir, capsys):
+    assert main(["evaluate", "--data", str(store_dir), "--split", "val", "--checkpoint", "constant-velocity", "--quiet"]) == 0
+    assert "constant-velocity on val, clean inputs (" in capsys.readouterr().out
+    assert main(["evaluate", "--data", str(store_dir), "--split", "val", "--checkpoint", "constant-velocity", "--quiet",
+                 "--perturb", "ego_velocity=0.5"]) == 0
+    head = capsys.readouterr().out.splitlines()[0]
+    assert "on val, perturbed ego_velocity=0.5 (" in head and "clean" not in head
+
+
 def test_bad_predictions_file_is_named(store_dir, tmp_path, capsys):
     bad = tmp_path / "bad.npz"
     bad.write_bytes(b"not a zip")
@@ -150,3 +159,28 @@ def test_agent_use_of_a_baseline_and_pairs_that_are_a_world_store_are_named(stor
     assert main(["audit", "--checkpoint", "expert", "--data", str(store_dir), "--pairs", str(store_dir),
                  "--out", str(store_dir.parent / "a.json"), "--quiet"]) == 1
     assert "is a world store (it holds a train split), not a pairs folder" in capsys.readouterr().err
+
+
+def test_the_interventions_table_names_its_response_a_max_over_steps():
+    from causalvad.cli.world import MAX_RESPONSE_LABEL, pairs_table
+
+    summary = {"interventions": {"jaywalker": {"kind": "causal", "pairs": 4, "attempts": 6,
+                                               "expert_response_m": {"mean": 2.5, "min": 1.0, "max": 4.0},
+                                               "dropped": {"weak_response": 2}}}}
+    head, row = pairs_table(summary).splitlines()
+    assert MAX_RESPONSE_LABEL in head and MAX_RESPONSE_LABEL.startswith("max expert response over steps (m)")
+    assert row.startswith("jaywalker") and "2.500" in row and row.endswith("weak_response 2")
+
+
+def test_world_stats_and_show_take_data_and_keep_the_positional_as_a_deprecated_alias(store_dir, tmp_path, capsys):
+    png = tmp_path / "s.png"
+    assert main(["show", "--data", str(store_dir), "--split", "val", "--out", str(png)]) == 0
+    assert png.read_bytes()[:4] == b"\x89PNG" and "deprecated" not in capsys.readouterr().err
+    assert main(["show", str(store_dir), "--split", "val", "--out", str(png)]) == 0
+    assert "deprecated; use --data" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as done:
+        main(["show", "--split", "val", "--out", str(png)])
+    assert done.value.code == 2 and "--data" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as done:
+        main(["world-stats", "--data", str(store_dir), str(tmp_path)])
+    assert done.value.code == 2 and "differ; give --data only" in capsys.readouterr().err

@@ -35,9 +35,12 @@ def test_cells_mean_and_std():
 
 
 def test_slug_and_shift():
-    assert clt.slug("CausalVAD (oracle)") == "causalvad-oracle"
+    from causalvad.filenames import seed_stem, slug
+
+    assert slug("CausalVAD (oracle)") == "causalvad-oracle" and seed_stem("VAD", 2) == "vad-s2"
+    assert clt.drive_path("OUT", "CausalVAD", 0).name == "causalvad-s0.json"
     with pytest.raises(ValueError, match="empty file name"):
-        clt.slug("()")
+        slug("()")
     w = clt.shifted_world(world_preset("smoke"))
     assert w.ego_inertia == 0.0 and w.raster_noise == 0.06 and w.num_train == world_preset("smoke").num_train
     with pytest.raises(ValueError, match="road_width"):
@@ -124,7 +127,7 @@ def test_paired_differences_and_claim_verdicts_from_the_cache(tables, world_dir,
     assert brake["driving_score"]["difference"]["value"] == pytest.approx(
         t["closed_loop"]["Always brake"]["driving_score"]["mean"] - cv_ds, abs=1e-5)
     assert t["paired"]["routes"] == 2 and t["paired"]["planners"]["Constant velocity"]["seeds"] == 1
-    assert [v["verdict"] for v in t["verdicts"]] == ["inconclusive (1 seed: needs 3)"] * 3
+    assert [v["verdict"] for v in t["verdicts"]] == ["not judged (1 seed; 3 needed)"] * 3
     text = "\n".join(clt.closed_loop_lines(t))
     assert "Paired differences to Constant velocity over the same 2 routes" in text and "| Always brake | " in text
     assert "higher driving score (paper, Bench2Drive" in text
@@ -135,3 +138,21 @@ def test_paired_differences_and_claim_verdicts_from_the_cache(tables, world_dir,
     cache_only = clt.closed_loop_tables(out, world_dir, planners, routes=2, seeds=2, progress=False, inertia_routes=2,
                                         reference=None, claims_of="Always brake")
     assert "paired" not in cache_only and "verdicts" not in cache_only
+
+
+def test_a_cached_drive_is_reused_only_under_the_same_driving_and_pdms_rules(tables, world_dir):
+    from causalvad.sim.profile import driving_rules, pdms_rules, profile_record
+
+    out, _, _ = tables
+    cached = json.loads((out / "drive" / "constant-velocity-s0.json").read_text())
+    args = ("constant-velocity", 2, 2, world_dir.resolve(), None)
+    assert clt._matches(cached, *args)  # the tables' own file, under today's default rules
+    legacy = json.loads(json.dumps(profile_record(driving_rules("legacy"), pdms_rules("navsim-v1"))))
+    box = json.loads(json.dumps(profile_record(driving_rules(), pdms_rules("navsim-v1-box"))))
+    assert not clt._matches(cached, *args, profile=legacy)  # other driving rules
+    assert not clt._matches(cached, *args, profile=box)  # other PDMS rules
+    before = {**cached, "closed_loop": {k: v for k, v in cached["closed_loop"].items() if k != "profile"}}
+    assert not clt._matches(before, *args)  # a file from before profiles
+    changed = json.loads(json.dumps(cached))
+    changed["closed_loop"]["profile"]["driving"]["blocked_s"] += 1.0  # one rule's value moved
+    assert not clt._matches(changed, *args)

@@ -182,7 +182,7 @@ def test_highway_table_repeats_blind_planners_and_resumes_from_its_drives(world,
     brake = [r for r in table["rows"] if r["planner"] == "brake"]
     assert brake[0]["per_seed"] == brake[1]["per_seed"]
     assert sorted(p.name for p in (tmp_path / "hw" / "HIGHWAY_drives").iterdir()) == [
-        "CV-s0-merge-v0-none.json", "CV-s0-merge-v0-x0.json", "brake-s0-merge-v0-none.json"]
+        "brake-s0-merge-v0-none.json", "cv-s0-merge-v0-none.json", "cv-s0-merge-v0-x0.json"]
     assert out.with_suffix(".md").read_text().startswith("| env | ego velocity | planner | DS |")
 
     real = table_module.run_highway_drive
@@ -211,3 +211,12 @@ def test_highway_envs_end_short_of_the_goal_is_no_arrival(world, monkeypatch):
     rec = ep.record()
     assert ep.ended == "env_terminated" and not rec["arrived"] and not rec["success"]
     assert rec["progress_m"] < 5.0
+
+
+def test_an_episode_video_shows_the_running_score(world, tmp_path):
+    """A highway-env GIF is written with the world video's legend and status line."""
+    from causalvad.sim.highway.drive import run_highway_drive
+
+    result = run_highway_drive(world, "merge-v0", "constant-velocity", episodes=1, video=1, video_dir=tmp_path)
+    gif = tmp_path / f"{result['routes'][0]['name']}.gif"
+    assert gif.read_bytes()[:3] == b"GIF" and result["routes"][0]["video"] == str(gif)
