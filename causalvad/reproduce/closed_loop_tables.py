@@ -33,7 +33,6 @@ from pathlib import Path
 
 import numpy as np
 
-from causalvad.atomic import atomic_write_text
 from causalvad.eval.verdicts import CLOSED_LOOP_CLAIMS, claim_verdicts, shown
 from causalvad.filenames import seed_stem
 from causalvad.jsonfile import write_json
