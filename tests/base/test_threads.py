@@ -81,7 +81,7 @@ def test_a_bad_value_is_an_error_naming_threads(value, capsys):
 
 # The commands that run torch work (each registers itself with torch=True; this list is the check).
 TORCH_COMMANDS = ("train", "predict", "build-dictionary", "profile", "fit-ego-mlp", "evaluate", "reproduce", "audit", "agent-use",
-                  "drive")
+                  "drive", "score-rollout")
 
 
 def test_torch_commands_take_threads_and_others_do_not(capsys):
