@@ -79,7 +79,7 @@ def test_every_json_file_of_the_run_is_strict_and_knows_its_world(smoke_run):
     assert out / "tables.json" in files
     for path in files:
         json.loads(path.read_text(), parse_constant=_refuse)
-    metrics = json.loads((out / "metrics" / "VAD-s0" / "val.json").read_text())
+    metrics = json.loads((out / "metrics" / "vad-s0" / "val.json").read_text())
     assert len(metrics["world_fingerprint"]) == 64 and "val" in metrics["world_splits"]
     assert all(len(json.loads(p.read_text())["world_fingerprint"]) == 64 for p in (out / "runs").glob("*/summary.json"))
 
