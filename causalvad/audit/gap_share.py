@@ -23,15 +23,7 @@ import numpy as np
 
 from causalvad.audit.estimands import align_keys, metric_data, stack_seeds
 from causalvad.audit.run import Audit, load_audit
-from causalvad.eval.bootstrap import DEFAULT_CONFIDENCE, DEFAULT_REPLICATES, point, replicates
-
-
-def _percentiles(values: np.ndarray, confidence: float) -> list:
-    ok = values[np.isfinite(values)]
-    if not len(ok):
-        return [None, None]
-    tail = 100.0 * (1.0 - confidence) / 2.0
-    return [float(v) for v in np.percentile(ok, [tail, 100.0 - tail])]
+from causalvad.eval.bootstrap import DEFAULT_CONFIDENCE, DEFAULT_REPLICATES, percentile_interval, point, replicates
 
 
 def gap_share(audits: dict, metric_id: str, plain: str, candidate: str, control: str,
@@ -55,10 +47,10 @@ def gap_share(audits: dict, metric_id: str, plain: str, candidate: str, control:
         share_reps = np.where(gap_reps != 0, (reps[0] - reps[1]) / gap_reps, np.nan)
     gap = value[plain] - value[control]
     share = (value[plain] - value[candidate]) / gap if gap != 0 else None
-    gap_ci = _percentiles(gap_reps, confidence)
+    gap_ci = percentile_interval(gap_reps, confidence)["ci"]
     established = gap_ci[0] is not None and (gap_ci[0] > 0 or gap_ci[1] < 0)
     return {"metric": metric_id, "plain": plain, "candidate": candidate, "control": control,
-            "share": share, "ci": _percentiles(share_reps, confidence), "gap": gap, "gap_ci": gap_ci,
+            "share": share, "ci": percentile_interval(share_reps, confidence)["ci"], "gap": gap, "gap_ci": gap_ci,
             "gap_established": bool(established), "replicates": int(np.isfinite(share_reps).sum()),
             "frames": aligned[0].frames()}
 

@@ -112,7 +112,8 @@ def replicates(estimands: list[Estimand], n_boot: int = DEFAULT_REPLICATES, seed
     return out
 
 
-def _interval(values: np.ndarray, confidence: float) -> dict:
+def percentile_interval(values: np.ndarray, confidence: float) -> dict:
+    """{'ci': [lo, hi], 'replicates'}: the percentile interval of the finite replicate values."""
     ok = values[np.isfinite(values)]
     if not len(ok):
         return {"ci": [None, None], "replicates": 0}
@@ -123,7 +124,7 @@ def _interval(values: np.ndarray, confidence: float) -> dict:
 
 def interval(est: Estimand, n_boot: int = DEFAULT_REPLICATES, seed: int = 0, confidence: float = DEFAULT_CONFIDENCE) -> dict:
     """``point(est)`` plus its bootstrap interval: {'value', 'std', 'seeds', 'ci': [lo, hi], 'replicates'}."""
-    return {**point(est), **_interval(replicates([est], n_boot, seed)[0], confidence)}
+    return {**point(est), **percentile_interval(replicates([est], n_boot, seed)[0], confidence)}
 
 
 def difference_interval(est: Estimand, reference: Estimand, n_boot: int = DEFAULT_REPLICATES, seed: int = 0,
@@ -131,4 +132,4 @@ def difference_interval(est: Estimand, reference: Estimand, n_boot: int = DEFAUL
     """(est − reference): {'value', 'ci': [lo, hi], 'replicates'} by the hierarchical paired bootstrap."""
     reps = replicates([est, reference], n_boot, seed)
     value = point(est)["value"] - point(reference)["value"]
-    return {"value": float(value), **_interval(reps[0] - reps[1], confidence)}
+    return {"value": float(value), **percentile_interval(reps[0] - reps[1], confidence)}
