@@ -55,9 +55,11 @@ class TrainConfig:
     select_on: str = "none"  # none | train_holdout (see the checkpoint protocol above)
     holdout_fraction: float = 0.05  # share of the train scenes held out when select_on=train_holdout
     # the interventional control (engine/pair_mix.py): a pairs folder of `causalvad interventions` drawn from
-    # the train SCM; pair_share of the train frames are replaced by both arms of its pairs, same frame budget
+    # the train SCM; pair_share of the train frames are replaced by both arms of its pairs, same frame budget.
+    # 0.30: picked once among 0.05 / 0.175 / 0.30 on pairs held out of both the training and the audit
+    # pairs (results/privileged-bite-nano.md); VAD's control takes the same share.
     pairs: str = ""  # "" = no pairs
-    pair_share: float = 0.175
+    pair_share: float = 0.30
     # key-frame weighting (engine/keyframe_weight.py, Wen et al.): each frame's imitation loss weighted by
     # 1 + keyframe_weight * min(action change / keyframe_scale, keyframe_cap), normalised to mean 1 per batch
     keyframe_weight: float = 0.0  # 0 = off
@@ -107,7 +109,7 @@ def check_train_config(cfg: TrainConfig) -> None:
         bad("select_on", "none (report the final checkpoint, no selection) or train_holdout (select on scenes "
                          "held out of train); selecting on val or any scored split is not offered")
     if cfg.pairs and not 0.0 < cfg.pair_share < 1.0:
-        bad("pair_share", "a fraction in (0, 1) of the train frames replaced by pair arms, e.g. 0.175")
+        bad("pair_share", "a fraction in (0, 1) of the train frames replaced by pair arms, e.g. 0.30")
     for name in ("keyframe_weight", "keyframe_cap"):
         if not (isinstance(getattr(cfg, name), (int, float)) and getattr(cfg, name) >= 0):
             bad(name, "a number >= 0 (keyframe_weight 0 = off)")

@@ -4,7 +4,7 @@ both worlds' statistics side by side. Reads only tables.json's ``audit``, ``test
 
 from __future__ import annotations
 
-from causalvad.eval.verdicts import CAUSAL, SPURIOUS, SUITES, bite_verdict, shown
+from causalvad.eval.verdicts import CAUSAL, MIN_SEEDS, SPURIOUS, SUITES, bite_verdict, shown
 from causalvad.world.stats import format_world_stats_compare
 
 RELIANCE = (("agents_swap", "agents swapped"), ("agents_zero", "agents zeroed"), ("map_swap", "map swapped"),
@@ -110,9 +110,46 @@ def audit_lines(tables: dict) -> list[str]:
             more = f" (+{len(v['items']) - 3} more in tables.json)" if len(v["items"]) > 3 else ""
             lines.append(f"| {v['claim']} | {shown(v['verdict'])} | {v['better']} / {v['worse']} / {len(v['items'])} | {numbers}{more} |")
         lines.append("")
+    lines += family_lines(tables.get("family"))
     compared = tables.get("world_compare")
     if compared:
         lines += ["## The default world beside the oracle world (`causalvad world-stats --data A --compare B`)", "",
                   "The marginals match and the confounding correlations are gone:", "", "```",
                   format_world_stats_compare(compared), "```", ""]
+    return lines
+
+
+def family_lines(families: dict | None) -> list[str]:
+    """Each family's bite against its two controls and its SCIS version's gap shares (tables.json ``family``)."""
+    if not families:
+        return []
+    lines = ["## Each family's bite, every item judged by the control that can refute it", "",
+             "The interventional control (trained with do()-pairs of the train SCM) judges the causes and the "
+             "agent-borne suites; the oracle (trained on the exposure-preserving decorrelated world) judges the "
+             "spurious interventions and the map-borne suites (docs/audit.md). A gap share is (plain − SCIS) / "
+             "(plain − control): 1 = SCIS does what the control does, 0 = nothing; 95 % interval.", ""]
+    for family, block in families.items():
+        bite, names = block["bite"], block["planners"]
+        lines += [f"### {family}: plain {names['plain']}, interventional {names['interventional']}, oracle {names['oracle']}", "",
+                  "| items | judged by | control better on | needed |", "|---|---|---|---|"]
+        for group, g in bite["groups"].items():
+            lines.append(f"| {group.replace('_', ' ')} | {g['control']} | {g['better']} of {g['of']} | "
+                         f"{'–' if g['needed'] is None else g['needed']} |")
+        if bite["judged"]:
+            verdict = "**the testbed bites**" if bite["bites"] else "**the testbed does not bite**"
+        else:
+            verdict = (f"not judged ({bite['seeds']} seed{'s' if bite['seeds'] != 1 else ''}; {MIN_SEEDS} needed); "
+                       f"as measured the bars are {'met' if bite['bites'] else 'not met'}")
+        lines += ["", f"Verdict for {family}: {verdict}.", ""]
+        shares = [(group, s) for group, by in block["gap_shares"].items() for items in by.values() for s in items]
+        if shares:
+            lines += [f"Share of each gap that {names['scis']} closes:", "", "| items | metric | share | 95 % interval | gap |",
+                      "|---|---|---|---|---|"]
+            for group, sh in shares:
+                lo, hi = sh["ci"]
+                interval = "–" if lo is None else f"[{lo:+.2f}, {hi:+.2f}]"
+                share = "–" if sh["share"] is None else f"{sh['share']:+.2f}"
+                gap = "established" if sh["gap_established"] else "none (the gap's interval holds 0)"
+                lines.append(f"| {group.replace('_', ' ')} | {sh['metric']} | {share} | {interval} | {gap} |")
+            lines.append("")
     return lines

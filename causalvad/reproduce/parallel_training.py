@@ -99,6 +99,10 @@ class BackgroundTrainings:
         self.pool = concurrent.futures.ProcessPoolExecutor(processes, mp_context=multiprocessing.get_context("spawn"))
         self.futures = {self.pool.submit(_train_in_worker, job, threads_each): job for job in jobs}
 
+    def done(self) -> bool:
+        """Whether every training has ended (finished or failed); ``wait()`` still reports them."""
+        return all(future.done() for future in self.futures)
+
     def stop(self) -> None:
         """End the trainings now (this process is failing): cancel the queued ones, terminate the
         workers; each run resumes from its last checkpoint the next time it is trained. Loops until

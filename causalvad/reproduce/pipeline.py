@@ -12,10 +12,13 @@ Stages (each skipped when its output is already complete, so an interrupted run 
                CausalVAD: OUT/cross_paradigm.md and .json (reproduce/cross_paradigm.py)
   report       OUT/report.md, OUT/tables.json, OUT/figures/*.png
 
-The audit's stages (oracle world, oracle runs, pairs, audits) are in reproduce/controls.py. With
-``jobs`` > 1 every seed's VAD and controls train side by side, and CausalVAD trains in a worker
-process while this one scores everything that needs no CausalVAD run (reproduce/parallel_training.py);
-``--full``'s ablation models, SparseDrive baselines and SparseDrive + SCIS models each train side by side.
+The audit's stages (oracle world, oracle runs, pairs, audits) are in reproduce/controls.py; the
+interventional controls, the privileged planner family and each family's bite in
+reproduce/family.py; the ablations and the dictionaries in reproduce/ablations.py. With ``jobs`` > 1
+every seed's VAD, oracle and privileged planners train side by side, then CausalVAD, VAD's
+interventional control and the privileged planner + SCIS train in a worker process while this one
+scores everything that needs none of them (reproduce/parallel_training.py); ``--full``'s ablation
+models, SparseDrive baselines and SparseDrive + SCIS models each train side by side.
 """
 
 from __future__ import annotations
@@ -34,7 +37,6 @@ from causalvad.data.out_folder import check_out_folder
 from causalvad.filenames import seed_stem
 from causalvad.data.store import StoreError, open_store
 from causalvad.engine.checkpoint import check_scorable, describe_checkpoint, load_checkpoint
-from causalvad.engine.dictionary_pipeline import build_dictionary_from_checkpoint
 from causalvad.engine.inference import load_trained
 from causalvad.engine.inference import save_predictions as save
 from causalvad.engine.run_config import run_preset
@@ -49,7 +51,8 @@ from causalvad.eval.evaluate import (
 )
 from causalvad.eval.verdicts import claim_verdicts, testbed_bites
 from causalvad.jsonfile import write_json
-from causalvad.reproduce import controls
+from causalvad.reproduce import controls, family
+from causalvad.reproduce.ablations import ablations, dictionary_path, dictionary_stage
 from causalvad.reproduce.closed_loop_tables import closed_loop_tables
 from causalvad.reproduce.controls import stage_log as _log
 from causalvad.reproduce.cross_paradigm import SPARSE_I_STAGES, VAD_METHODS, cross_paradigm_stage
@@ -72,11 +75,6 @@ COUNTERFACTUAL_SPLITS = ("cf_empty_intersection", "cf_midblock_brake", "cf_jaywa
 EGO_VELOCITY = {"x0.0": "ego_velocity=0.0", "x0.5": "ego_velocity=0.5", "x1.5": "ego_velocity=1.5", "100 m/s": "ego_velocity=100mps"}
 CONTEXT_NOISE = {f"{target} x{m}": f"{target}={m}" for target in ("agent", "map") for m in (0.5, 0.7, 0.9)}
 BASELINES = {"ConstantVelocity": "constant-velocity", "EgoMLP": "ego-mlp"}
-DEFAULT_DICTIONARY = ((10, 3, 6), "kmeans++")
-ABLATION_MODES = {"PDM only": "pdm", "IDM only": "idm", "PDM + IDM": "both"}
-ABLATION_SIZES = ((5, 2, 3), (10, 3, 6), (20, 5, 10))
-ABLATION_ALGORITHMS = ("kmeans", "kmedoids", "kmeans++")
-ABLATION_COLLECT = ("all", "confident", "matched")  # which queries the dictionary clusters (scis.collect)
 HIGHWAY_EPISODES = {"smoke": (1, ("intersection-v1",)), "nano": (10, ("intersection-v1", "roundabout-v0", "merge-v0", "highway-v0"))}
 CLOSED_LOOP_ROUTES = {"smoke": {False: 2, True: 3}, "nano": {False: 20, True: 100}}  # routes per planner: {full: routes}
 
@@ -95,20 +93,6 @@ def final_checkpoint(run: Path) -> Path:
     checkpoint is never scored here (a legacy ``best.pt`` was chosen on val, the split scored
     here); tables.json's ``meta.checkpoints`` and every metrics file name the file scored."""
     return Path(run) / "last.pt"
-
-
-def dictionary_path(out: Path, cfg) -> Path:
-    """Where ``reproduce`` keeps the dictionary that ``cfg``'s SCIS settings build:
-    OUT/dictionaries/k10-3-6-kmeans++-s0.safetensors (sizes, algorithm, seed)."""
-    return out / "dictionaries" / f"{cfg.scis.dictionary_tag}-s{cfg.scis.seed}.safetensors"
-
-
-def _dictionary_stage(baseline_run: Path, world: Path, path: Path, cfg, progress: bool) -> Path:
-    if path.exists():
-        return path
-    overrides = [f"scis.k=[{','.join(map(str, cfg.scis.k))}]", f"scis.algorithm={cfg.scis.algorithm}", f"scis.seed={cfg.scis.seed}"]
-    build_dictionary_from_checkpoint(final_checkpoint(baseline_run), world, path, overrides, progress=progress)
-    return path
 
 
 class _Evaluator:
@@ -180,7 +164,7 @@ def _causal_jobs(base_cfg, world: Path, out: Path, vads: list[TrainingJob], prog
     for seed, vad in enumerate(vads):
         _log(f"seed {seed}: building the confounder dictionary", progress)
         dict_cfg = apply_overrides(base_cfg, [f"scis.seed={seed}"])
-        dictionary = _dictionary_stage(vad.run, world, dictionary_path(out, dict_cfg), dict_cfg, progress)
+        dictionary = dictionary_stage(vad.run, world, dictionary_path(out, dict_cfg), dict_cfg, progress)
         causal_cfg = apply_overrides(base_cfg, [f"train.seed={seed}", "scis.mode=both", f"scis.seed={seed}"])
         causal_jobs.append(TrainingJob(f"causalvad-s{seed}", causal_cfg, world, out / "runs" / f"causalvad-s{seed}", dictionary))
     return causal_jobs
@@ -216,26 +200,35 @@ def _planning_tables(evaluator: _Evaluator, sources: dict, runs: dict) -> dict:
     return tables
 
 
-def _causalvad_beside(causal_jobs: list[TrainingJob], jobs: int, threads: int, meanwhile, progress: bool) -> None:
-    """Train the CausalVAD runs; with ``jobs`` > 1 and a thread to spare, in worker processes
-    while this process, on the threads left, runs ``meanwhile()`` (the pairs, the other planners'
-    tables and audits: everything that needs no CausalVAD run). Else side by side, then nothing."""
-    pending = unfinished(causal_jobs)
+def _train_beside(background: list[TrainingJob], jobs: int, threads: int, meanwhile, progress: bool) -> None:
+    """Train the ``background`` runs (CausalVAD, which needs VAD's dictionary, and the runs whose
+    scoring can wait); with ``jobs`` > 1 and a thread to spare, in worker processes while this
+    process, on the threads left, runs ``meanwhile(between)`` (the pairs, the other planners'
+    tables and audits: everything that needs none of these runs). ``meanwhile`` calls ``between()``
+    between its units of work, which takes every thread back once the trainings have ended, so
+    no core idles while the scoring goes on. Without a thread to spare: side by side, then nothing."""
+    pending = unfinished(background)
     if not pending or jobs < 2 or threads < 2:
-        train_side_by_side(causal_jobs, jobs, threads, progress, log=_log)
+        train_side_by_side(background, jobs, threads, progress, log=_log)
         return
     processes, threads_each = worker_layout(jobs - 1, threads - 1, len(pending))  # one job and one thread kept here
-    background = BackgroundTrainings(pending, processes, threads_each, progress, log=_log)
+    trainings = BackgroundTrainings(pending, processes, threads_each, progress, log=_log)
     torch.set_num_threads(threads - processes * threads_each)
+
+    def between() -> None:
+        if torch.get_num_threads() < threads and trainings.done():
+            torch.set_num_threads(threads)
+            _log(f"the trainings have ended: the scoring goes on with {threads} threads", progress)
+
     try:
-        _log(f"meanwhile, on {torch.get_num_threads()} thread(s): everything that needs no CausalVAD run", progress)
-        meanwhile()
+        _log(f"meanwhile, on {torch.get_num_threads()} thread(s): everything that needs none of them", progress)
+        meanwhile(between)
     except BaseException:
-        background.stop()  # the runs resume from their last.pt on the next reproduce
+        trainings.stop()  # the runs resume from their last.pt on the next reproduce
         raise
     finally:
         torch.set_num_threads(threads)
-    background.wait()
+    trainings.wait()
 
 
 def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=None, overrides=(), progress: bool = True,
@@ -265,18 +258,30 @@ def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=Non
         train_side_by_side(independent, jobs, threads, progress, log=_log)
 
     # The audit's controls: the oracle (VAD on the decorrelated world) for every seed, the
-    # heuristic de-confounders with --full; all scored on the default world like VAD. They and
-    # the VAD baselines need nothing but their worlds, so they train side by side.
+    # heuristic de-confounders with --full; all scored on the default world like VAD. They, the
+    # VAD baselines and the privileged family need nothing but their worlds and the training
+    # pairs, so they train side by side. CausalVAD (it needs VAD's dictionary), VAD's
+    # interventional control and the privileged planner + SCIS then train beside the scoring.
 
     _log("the oracle world (the default world's marginals, decorrelated)", progress)
     oracle_world = controls.oracle_world_stage(world, out / "oracle_world", progress)
+    _log("the controls' training pairs (do()-pairs of the train SCM, a seed apart from the audit's)", progress)
+    pairs_train = family.training_pairs_stage(world, out / "pairs_train", preset, progress)
     control_jobs = controls.control_jobs(base_cfg, world, oracle_world, out, seeds, full)
+    privileged_jobs = family.privileged_jobs(preset, overrides, world, oracle_world, out, seeds, pairs_train)
     vads = _vad_jobs(base_cfg, world, out, seeds)
-    train_jobs([*vads, *(job for items in control_jobs.values() for _, job in items)])
+    train_jobs([*vads, *(job for items in control_jobs.values() for _, job in items),
+                *(job for items in privileged_jobs.values() for job in items)])
     causal_jobs = _causal_jobs(base_cfg, world, out, vads, progress)
+    interventional_jobs = family.interventional_jobs(base_cfg, world, out, seeds, pairs_train)
+    privileged_scis = family.privileged_scis_jobs(preset, overrides, world, out, privileged_jobs[family.PRIVILEGED], progress)
+    privileged_jobs[family.PRIVILEGED_SCIS] = privileged_scis
     runs = {"VAD": _seed_runs(vads), "CausalVAD": _seed_runs(causal_jobs)}
     control = {method: [(seed, job.run) for seed, job in items] for method, items in control_jobs.items()}
     runs[controls.ORACLE] = control.pop(controls.ORACLE)
+    control[family.INTERVENTIONAL] = _seed_runs(interventional_jobs)
+    privileged = {name: _seed_runs(items) for name, items in privileged_jobs.items()}
+    later = ("CausalVAD", family.INTERVENTIONAL)  # trained beside the scoring of everything else
 
     sources: dict[str, list[tuple[int, object]]] = {m: list(r) for m, r in {**runs, **control}.items()}
     for method, name in BASELINES.items():
@@ -291,16 +296,24 @@ def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=Non
         return closed_loop_tables(out, world, planners, routes=routes, seeds=seeds, progress=progress,
                                   reference="VAD" if paired else None)
 
-    def scored_without_causalvad() -> None:  # what needs no CausalVAD run: its cached files
-        others = {m: srcs for m, srcs in sources.items() if m != "CausalVAD"}
-        _planning_tables(evaluator, others, {m: r for m, r in runs.items() if m != "CausalVAD"})
+    def scored_meanwhile(between) -> None:  # what needs none of the `later` runs, planner by planner: its cached files
+        for method, srcs in sources.items():
+            if method not in later:
+                between()
+                _planning_tables(evaluator, {method: srcs}, {method: runs[method]} if method in runs else {})
         pairs = controls.pairs_stage(world, out / "pairs", preset, progress)
-        controls.audit_stage(out, world, pairs, {m: r for m, r in {**runs, **control}.items() if m != "CausalVAD"}, seeds, progress)
+        for method, srcs in {**runs, **control, **privileged}.items():
+            if method not in (*later, family.PRIVILEGED_SCIS):
+                between()
+                controls.audit_stage(out, world, pairs, {method: srcs}, seeds, progress)
         if closed_loop or full:
-            _log(f"closed loop of every planner but CausalVAD ({routes} routes each)", progress)
-            closed_loop_stage({m: v for m, v in drive_specs.items() if m != "CausalVAD"}, paired=False)  # the cache only
+            _log(f"closed loop of every planner but {' and '.join(later)} ({routes} routes each)", progress)
+            for method, spec in drive_specs.items():
+                if method not in later:
+                    between()
+                    closed_loop_stage({method: spec}, paired=False)  # the cache only
 
-    _causalvad_beside(causal_jobs, jobs, threads, scored_without_causalvad, progress)
+    _train_beside([*causal_jobs, *interventional_jobs, *privileged_scis], jobs, threads, scored_meanwhile, progress)
 
     _log("evaluating", progress)
     tables = _planning_tables(evaluator, sources, runs)
@@ -309,15 +322,15 @@ def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=Non
         tables["main"][method]["FPS"] = tables["cost"][method]["FPS"]
     if full:
         _log("ablations (--full)", progress)
-        tables.update(_ablations(base_cfg, world, out, evaluator, runs, train_jobs, progress))
+        tables.update(ablations(base_cfg, world, out, evaluator, runs, train_jobs, progress))
 
     _log("the causal audit: paired interventions, event metrics, reliance", progress)
-    extra = _audit_tables(out, world, oracle_world, preset, {**runs, **control}, seeds, progress)
+    extra = _audit_tables(out, world, oracle_world, preset, {**runs, **control}, privileged, seeds, progress)
     cross_runs: dict = {}
     if full:  # the cross-paradigm table (issue 14): SparseDrive and SparseDrive-I, each + SCIS, beside VAD and CausalVAD
         _log(f"cross-paradigm (--full): SparseDrive and SparseDrive-I ({sparse_i_stages} stages), each + SCIS", progress)
         tables["cross_paradigm"], cross_runs = cross_paradigm_stage(
-            preset, overrides, world, out, evaluator, runs, seeds, train_jobs, _dictionary_stage,
+            preset, overrides, world, out, evaluator, runs, seeds, train_jobs, dictionary_stage,
             plan_stages=sparse_i_stages, progress=progress)
         cross_runs = {row: r for row, r in cross_runs.items() if row not in VAD_METHODS}  # the new runs only
     if closed_loop or full:
@@ -330,7 +343,7 @@ def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=Non
     meta = {"preset": preset, "seeds": seeds, "protocol": "stp3", "collision": "grid", "eval_split": "val",
             "machine": f"{platform.machine()}, {torch.get_num_threads()} threads", "torch": torch.__version__,
             "wall_seconds": time.perf_counter() - started, "full": full, "closed_loop": closed_loop or full,
-            "checkpoint": "last.pt (final)", "checkpoints": _scored_checkpoints(out, {**runs, **control, **cross_runs})}
+            "checkpoint": "last.pt (final)", "checkpoints": _scored_checkpoints(out, {**runs, **control, **privileged, **cross_runs})}
     write_json(out / "tables.json", {**means, **extra, "std": stds, "meta": meta}, indent=1)
 
     figures = write_figures(out, world, runs, progress=progress)
@@ -357,14 +370,18 @@ def _scored_checkpoints(out: Path, runs: dict) -> dict:
     return result
 
 
-def _audit_tables(out: Path, world: Path, oracle_world: Path, preset: str, runs: dict, seeds: int, progress: bool) -> dict:
+def _audit_tables(out: Path, world: Path, oracle_world: Path, preset: str, runs: dict, privileged: dict, seeds: int,
+                  progress: bool) -> dict:
     """tables.json's audit blocks: the comparison against VAD, whether the testbed bites, the
-    verdict on each paper claim, and both worlds' statistics side by side."""
+    verdict on each paper claim, each family's bite against its two controls (``privileged``: the
+    privileged family's runs) and both worlds' statistics side by side."""
     pairs = controls.pairs_stage(world, out / "pairs", preset, progress)
     audits = controls.audit_stage(out, world, pairs, runs, seeds, progress)
+    privileged_audits = controls.audit_stage(out, world, pairs, privileged, seeds, progress)
     comparison = compare_audits(audits, reference="VAD")
     return {"audit": comparison, "testbed": testbed_bites(comparison, control=controls.ORACLE),
-            "verdicts": claim_verdicts(comparison), "world_compare": compare_world_stats(world, oracle_world)}
+            "verdicts": claim_verdicts(comparison), "family": family.family_tables({**audits, **privileged_audits}),
+            "world_compare": compare_world_stats(world, oracle_world)}
 
 
 def _highway_stage(out: Path, world: Path, preset: str, specs: dict, progress: bool) -> dict:
@@ -402,44 +419,3 @@ def _cost_table(cfg, evaluator: _Evaluator, runs: dict) -> dict:
         cost[method] = {"parameters_M": (count(model)["total"] / 1e6, 0.0),
                         "latency_ms": (latency, 0.0), "FPS": (1000.0 / latency, 0.0)}
     return cost
-
-
-def is_causalvad_variant(base_cfg, mode: str, k, algorithm: str, collect: str = "all") -> bool:
-    """Whether an ablation variant is the CausalVAD that ``reproduce`` trains anyway (both modules,
-    the base config's dictionary sizes, algorithm and collection rule), so its row reuses those runs."""
-    return (mode, tuple(k), algorithm, collect) == ("both", tuple(base_cfg.scis.k), base_cfg.scis.algorithm, base_cfg.scis.collect)
-
-
-def _ablations(base_cfg, world: Path, out: Path, evaluator: _Evaluator, runs: dict, train_jobs,
-               progress: bool) -> dict:
-    """PDM/IDM, dictionary sizes, clustering algorithms and which queries the dictionary clusters;
-    each a CausalVAD trained from scratch (all of them through ``train_jobs``, side by side under
-    ``--jobs``, once their dictionaries exist)."""
-    k0, algorithm0 = DEFAULT_DICTIONARY
-    collect0 = base_cfg.scis.collect
-    variants = {("ablation_modules", label): (mode, k0, algorithm0, collect0) for label, mode in ABLATION_MODES.items()}
-    variants.update({("ablation_dictionary_size", f"({k[0]},{k[1]},{k[2]})"): ("both", k, algorithm0, collect0)
-                     for k in ABLATION_SIZES})
-    variants.update({("ablation_clustering", algorithm): ("both", k0, algorithm, collect0) for algorithm in ABLATION_ALGORITHMS})
-    variants.update({("ablation_collect", collect): ("both", k0, algorithm0, collect) for collect in ABLATION_COLLECT})
-    trained: dict = {}  # (mode, k, algorithm, collect) -> (name, [(seed, run)]); the default variant is CausalVAD itself
-    jobs: list[TrainingJob] = []
-    for mode, k, algorithm, collect in dict.fromkeys((m, tuple(k), a, c) for m, k, a, c in variants.values()):
-        if is_causalvad_variant(base_cfg, mode, k, algorithm, collect):
-            continue
-        variant = [f"scis.k=[{','.join(map(str, k))}]", f"scis.algorithm={algorithm}", f"scis.collect={collect}",
-                   f"scis.mode={mode}"]
-        tag = apply_overrides(base_cfg, variant).scis.dictionary_tag
-        name, items = trained.setdefault((mode, k, algorithm, collect), (f"ablation-{mode}-{tag}", []))
-        for seed, vad in runs["VAD"]:
-            cfg = apply_overrides(base_cfg, [*variant, f"scis.seed={seed}", f"train.seed={seed}"])
-            dictionary = _dictionary_stage(vad, world, dictionary_path(out, cfg), cfg, progress)
-            jobs.append(TrainingJob(f"{name}-s{seed}", cfg, world, out / "runs" / f"{name}-s{seed}", dictionary))
-            items.append((seed, jobs[-1].run))
-    train_jobs(jobs)
-
-    result = {"ablation_modules": {}, "ablation_dictionary_size": {}, "ablation_clustering": {}, "ablation_collect": {}}
-    for (table, label), (mode, k, algorithm, collect) in variants.items():
-        name, items = trained.get((mode, tuple(k), algorithm, collect), ("CausalVAD", runs["CausalVAD"]))
-        result[table][label] = _planning_cell([evaluator.metrics(name, s, run, "val") for s, run in items])
-    return result

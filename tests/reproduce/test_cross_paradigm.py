@@ -100,6 +100,7 @@ OVERRIDES = ["train.threads=1"]
 def stage_run(tmp_path_factory):
     from causalvad.engine.run_config import run_preset
     from causalvad.reproduce import pipeline as reproduce
+    from causalvad.reproduce.ablations import dictionary_stage
     from causalvad.reproduce.parallel_training import train_side_by_side
     from causalvad.world.config import world_preset
     from causalvad.world.generate import generate_world
@@ -119,7 +120,7 @@ def stage_run(tmp_path_factory):
         # two trainings at a time, as reproduce --jobs 2 does: the baselines, then the SCIS models
         train_jobs = lambda jobs: train_side_by_side(jobs, 2, 2, progress=False)  # noqa: E731
         return cross_paradigm_stage("smoke", OVERRIDES, world, out, evaluator, vad_runs, 1, train_jobs,
-                                    reproduce._dictionary_stage, plan_stages=2, progress=False)
+                                    dictionary_stage, plan_stages=2, progress=False)
 
     cells, runs = run()
     return out, cells, runs, run

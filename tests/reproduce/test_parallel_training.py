@@ -1,6 +1,7 @@
 """reproduce's side-by-side trainings (reproduce/parallel_training.py)."""
 
 import json
+import time
 
 import pytest
 import torch
@@ -93,21 +94,31 @@ def test_background_trainings_run_while_this_process_works_and_stop_ends_them(sm
     assert not (tmp_path / "endless" / "summary.json").exists()
 
 
-def test_causalvad_beside_runs_the_scoring_on_the_spare_thread(small_store, tmp_path):
-    from causalvad.reproduce.pipeline import _causalvad_beside
+def test_the_background_trainings_run_beside_the_scoring_which_takes_every_thread_back_after_them(small_store, tmp_path):
+    from causalvad.reproduce.pipeline import _train_beside
 
     before = torch.get_num_threads()
     torch.set_num_threads(2)
     seen = []
+
+    def meanwhile(between):
+        seen.append(torch.get_num_threads())  # the worker has the other thread
+        between()  # the training may still run: the scoring keeps one thread
+        assert torch.get_num_threads() in (1, 2)
+        deadline = time.monotonic() + 120
+        while torch.get_num_threads() < 2 and time.monotonic() < deadline:  # until the training has ended
+            time.sleep(0.2)
+            between()
+        seen.append(torch.get_num_threads())  # taken back
+
     try:
-        _causalvad_beside([TrainingJob("c", _cfg(0), small_store, tmp_path / "c")], jobs=2, threads=2,
-                          meanwhile=lambda: seen.append(torch.get_num_threads()), progress=False)
-        assert seen == [1]  # the worker has the other thread
+        _train_beside([TrainingJob("c", _cfg(0), small_store, tmp_path / "c")], jobs=2, threads=2,
+                      meanwhile=meanwhile, progress=False)
+        assert seen == [1, 2]
         assert torch.get_num_threads() == 2  # given back after
-        assert (tmp_path / "c" / "summary.json").exists()
         with pytest.raises(ZeroDivisionError):  # a failing scoring stops the training and is raised
-            _causalvad_beside([TrainingJob("d", _cfg(1), small_store, tmp_path / "d")], jobs=2, threads=2,
-                              meanwhile=lambda: 1 / 0, progress=False)
+            _train_beside([TrainingJob("d", _cfg(1), small_store, tmp_path / "d")], jobs=2, threads=2,
+                          meanwhile=lambda between: 1 / 0, progress=False)
         assert torch.get_num_threads() == 2
     finally:
         torch.set_num_threads(before)

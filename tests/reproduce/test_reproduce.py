@@ -6,6 +6,7 @@ import shutil
 
 import pytest
 
+from causalvad.reproduce import family
 from causalvad.reproduce.controls import ORACLE, REFERENCE_PLANNERS
 from causalvad.reproduce.cross_paradigm import EVENT_METRICS, ROWS
 from causalvad.reproduce.pipeline import (
@@ -35,7 +36,7 @@ def _own_copy(smoke_run, tmp_path):
 def test_every_table_key_is_produced(smoke_run):
     out, report = smoke_run
     tables = json.loads((out / "tables.json").read_text())
-    methods = ["VAD", "CausalVAD", ORACLE, *BASELINES]
+    methods = ["VAD", "CausalVAD", ORACLE, family.INTERVENTIONAL, *BASELINES]
     for table in ("main", "counterfactual", "ego_status", "scene_generalization"):
         assert set(tables[table]) == set(methods), table
     for method in methods:
@@ -53,7 +54,8 @@ def test_every_table_key_is_produced(smoke_run):
     assert tables["meta"]["protocol"] == "stp3" and tables["meta"]["seeds"] == 1
     # every trained run is scored by its final checkpoint, and each metrics file names it
     scored = tables["meta"]["checkpoints"]
-    assert set(scored) == {"VAD", "CausalVAD", ORACLE}
+    privileged = {family.PRIVILEGED, family.PRIVILEGED_ORACLE, family.PRIVILEGED_INTERVENTIONAL, family.PRIVILEGED_SCIS}
+    assert set(scored) == {"VAD", "CausalVAD", ORACLE, family.INTERVENTIONAL, *privileged}
     assert all(r["name"] == "last.pt" and r["chosen"] == "final" for records in scored.values() for r in records)
     assert json.loads((out / "metrics" / "vad-s0" / "val.json").read_text())["checkpoint"]["file"].endswith("vad-s0/last.pt")
     assert not list((out / "runs").glob("*/best.pt")) and not list((out / "runs").glob("*/selected.pt"))
@@ -160,6 +162,36 @@ def test_the_oracle_is_trained_on_the_decorrelated_world_and_scored_on_the_defau
     assert ORACLE in tables["main"] and ORACLE in tables["counterfactual"]
 
 
+def test_both_families_are_judged_against_both_controls(smoke_run):
+    """VAD's interventional control and the privileged family (plain, + SCIS, both controls) are
+    trained, audited and judged item by item; the controls' pairs are kept apart from the audit's."""
+    out, report = smoke_run
+    tables = json.loads((out / "tables.json").read_text())
+    train_pairs = json.loads((out / "pairs_train" / "pairs.json").read_text())
+    audit_pairs = json.loads((out / "pairs" / "pairs.json").read_text())
+    assert train_pairs["seed"] == family.TRAINING_PAIRS_SEED != audit_pairs["seed"]
+    assert set(train_pairs["interventions"]) == set(family.TRAINING_INTERVENTIONS)
+    for run in ("interventional-s0", "privileged-interventional-s0"):  # the pairs replaced a share of the train frames
+        record = json.loads((out / "runs" / run / "summary.json").read_text())["pairs"]
+        assert record["pairs_seed"] == family.TRAINING_PAIRS_SEED and record["pairs_used"] > 0, run
+    vad_config = (out / "runs" / "vad-s0" / "config.yaml").read_text()
+    iv_config = (out / "runs" / "interventional-s0" / "config.yaml").read_text()
+    assert iv_config.replace(f"pairs: {out / 'pairs_train'}", "pairs: ''") == vad_config  # VAD but for the pairs
+    assert "arch: privileged" in (out / "runs" / "privileged-oracle-s0" / "config.yaml").read_text()
+    scis = (out / "runs" / "privileged-scis-s0" / "config.yaml").read_text()
+    assert "mode: idm" in scis and "collect: confident" in scis
+    assert (out / "dictionaries" / "privileged-s0.safetensors").exists()
+    assert family.INTERVENTIONAL in tables["audit"]["planners"]
+    assert set(tables["family"]) == {"VAD", family.PRIVILEGED}
+    for name, block in tables["family"].items():
+        bite = block["bite"]
+        assert bite["reference"] == block["planners"]["plain"] and not bite["judged"] and bite["seeds"] == 1
+        assert bite["groups"]["causes"]["control"] == block["planners"]["interventional"]
+        assert bite["groups"]["spurious"]["control"] == block["planners"]["oracle"]
+        assert set(block["gap_shares"]["causes"]) == {block["planners"]["scis"]}
+    assert "### Privileged: plain Privileged" in report.read_text() and "Share of each gap that CausalVAD closes" in report.read_text()
+
+
 def test_audit_table_testbed_and_verdicts(smoke_run):
     out, report = smoke_run
     tables, report = json.loads((out / "tables.json").read_text()), report.read_text()
@@ -198,7 +230,7 @@ def test_dictionary_files_are_named_for_the_sizes_they_were_built_with(tmp_path)
     """A `scis.k` override must not land in a file named for the default sizes."""
     from causalvad.config import apply_overrides
     from causalvad.engine.run_config import run_preset
-    from causalvad.reproduce.pipeline import dictionary_path
+    from causalvad.reproduce.ablations import dictionary_path
 
     default = run_preset("smoke", ["scis.seed=2"])
     assert dictionary_path(tmp_path, default) == tmp_path / "dictionaries" / "k10-3-6-kmeans++-s2.safetensors"
@@ -211,7 +243,7 @@ def test_dictionary_files_are_named_for_the_sizes_they_were_built_with(tmp_path)
 def test_the_ablation_row_that_reuses_causalvad_follows_the_base_config():
     from causalvad.config import apply_overrides
     from causalvad.engine.run_config import run_preset
-    from causalvad.reproduce.pipeline import is_causalvad_variant
+    from causalvad.reproduce.ablations import is_causalvad_variant
 
     default = run_preset("smoke", [])
     assert is_causalvad_variant(default, "both", (10, 3, 6), "kmeans++")
