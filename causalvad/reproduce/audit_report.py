@@ -120,7 +120,8 @@ def audit_lines(tables: dict) -> list[str]:
 
 
 def family_lines(families: dict | None) -> list[str]:
-    """Each family's bite against its two controls and its SCIS version's gap shares (tables.json ``family``)."""
+    """Each family's bite against its two controls and the gap shares of its SCIS version (and, with
+    --full, VAD's heuristics) (tables.json ``family``)."""
     if not families:
         return []
     lines = ["## Each family's bite, every item judged by the control that can refute it", "",
@@ -141,15 +142,16 @@ def family_lines(families: dict | None) -> list[str]:
             verdict = (f"not judged ({bite['seeds']} seed{'s' if bite['seeds'] != 1 else ''}; {MIN_SEEDS} needed); "
                        f"as measured the bars are {'met' if bite['bites'] else 'not met'}")
         lines += ["", f"Verdict for {family}: {verdict}.", ""]
-        shares = [(group, s) for group, by in block["gap_shares"].items() for items in by.values() for s in items]
+        shares = [(group, candidate, sh) for group, by in block["gap_shares"].items() for candidate, items in by.items()
+                  for sh in items]
         if shares:
-            lines += [f"Share of each gap that {names['scis']} closes:", "", "| items | metric | share | 95 % interval | gap |",
-                      "|---|---|---|---|---|"]
-            for group, sh in shares:
+            lines += [f"The share of each gap closed by {', '.join(block['candidates'])}:", "",
+                      "| items | metric | planner | share | 95 % interval | gap |", "|---|---|---|---|---|---|"]
+            for group, candidate, sh in shares:
                 lo, hi = sh["ci"]
                 interval = "–" if lo is None else f"[{lo:+.2f}, {hi:+.2f}]"
                 share = "–" if sh["share"] is None else f"{sh['share']:+.2f}"
                 gap = "established" if sh["gap_established"] else "none (the gap's interval holds 0)"
-                lines.append(f"| {group.replace('_', ' ')} | {sh['metric']} | {share} | {interval} | {gap} |")
+                lines.append(f"| {group.replace('_', ' ')} | {sh['metric']} | {candidate} | {share} | {interval} | {gap} |")
             lines.append("")
     return lines

@@ -8,8 +8,9 @@ Stages (each skipped when its output is complete, so an interrupted run resumes)
   controls      OUT/runs/oracle-s{seed}: VAD trained on the oracle world, scored on the default
                 world's splits and pairs (the positive control); with --full the heuristic
                 de-confounders the paper argues against, trained on the default world:
-                OUT/runs/ego-none-s{seed} (model.ego_status=none) and
-                OUT/runs/ego-dropout-s{seed} (train.ego_dropout=0.5)
+                OUT/runs/ego-none-s{seed} (model.ego_status=none),
+                OUT/runs/ego-dropout-s{seed} (train.ego_dropout=0.5) and
+                OUT/runs/keyframe-s{seed} (train.keyframe_weight=2, key-frame weighting)
   audit         OUT/audit/{method}-s{seed}.json (+ .npz; lower case, ``filenames.seed_stem``): ``causalvad.audit.run_audit`` on the
                 final checkpoint of every run, and on constant velocity, the ego-MLP and the expert
 
@@ -33,6 +34,9 @@ ORACLE = "Oracle"
 HEURISTICS = {  # name in the tables -> (run folder prefix, the one config value that differs from VAD)
     "VAD, no ego status": ("ego-none", "model.ego_status=none"),
     "VAD, ego dropout 0.5": ("ego-dropout", "train.ego_dropout=0.5"),
+    # needs only observational data, so it would work on nuScenes (Wen et al.; engine/keyframe_weight.py);
+    # the weight was fixed before any run (results/privileged-bite-nano.md)
+    "VAD, key-frame weighting 2": ("keyframe", "train.keyframe_weight=2"),
 }
 REFERENCE_PLANNERS = {"ConstantVelocity": "constant-velocity", "EgoMLP": "ego-mlp", "Expert": "expert"}
 SEEDLESS = ("ConstantVelocity", "Expert")  # deterministic planners: one audit stands for every seed

@@ -14,7 +14,7 @@ Stages (each skipped when its output is complete, so an interrupted run resumes)
                   slots score 0; PDM is refused, it reads no logits)
   the bite        tables.json ``family``: for each family, each audit item judged against the control
                   that can refute it (``eval.family_bite``) and the share of each gap that its SCIS
-                  version closes (``audit.gap_share``)
+                  version closes (``audit.gap_share``); with --full also VAD's heuristics' shares
 
 The privileged family takes the user's ``train.*`` overrides (the schedule and seeds), not the
 ``model.*`` or ``scis.*`` ones, which are VAD's. It is audited only: it reads ground truth, so its
@@ -98,22 +98,25 @@ def privileged_scis_jobs(preset: str, overrides, world: Path, out: Path, plain: 
     return jobs
 
 
-def family_tables(audits: dict, progress: bool = False) -> dict:
+def family_tables(audits: dict, heuristics=()) -> dict:
     """tables.json's ``family`` block from {planner: [AUDIT.json per seed]}: per family its bite
-    (against the plain planner, each item by its own control) and its SCIS version's gap shares.
+    (against the plain planner, each item by its own control) and the gap shares of its SCIS
+    version and, for VAD, of the ``heuristics`` audited beside it (``reproduce --full``).
 
-    Returns {'VAD': {...}, 'Privileged': {...}}, each {'planners', 'bite', 'gap_shares', 'comparison'
-    (the privileged family's own; VAD's is Table 8's)}."""
+    Returns {'VAD': {...}, 'Privileged': {...}}, each {'planners', 'candidates', 'bite', 'gap_shares',
+    'comparison' (the privileged family's own; VAD's is Table 8's)}."""
     families = {
-        "VAD": ("VAD", ORACLE, INTERVENTIONAL, "CausalVAD"),
-        PRIVILEGED: (PRIVILEGED, PRIVILEGED_ORACLE, PRIVILEGED_INTERVENTIONAL, PRIVILEGED_SCIS),
+        "VAD": ("VAD", ORACLE, INTERVENTIONAL, "CausalVAD", [h for h in heuristics if h in audits]),
+        PRIVILEGED: (PRIVILEGED, PRIVILEGED_ORACLE, PRIVILEGED_INTERVENTIONAL, PRIVILEGED_SCIS, []),
     }
     result = {}
-    for family, (plain, oracle, interventional, scis) in families.items():
-        members = {name: audits[name] for name in (plain, oracle, interventional, scis)}
+    for family, (plain, oracle, interventional, scis, others) in families.items():
+        candidates = [scis, *others]
+        members = {name: audits[name] for name in (plain, oracle, interventional, *candidates)}
         comparison = compare_audits(members, reference=plain)
         bite = family_bite(comparison, interventional=interventional, oracle=oracle)
         result[family] = {"planners": {"plain": plain, "oracle": oracle, "interventional": interventional, "scis": scis},
-                          "bite": bite, "gap_shares": family_gap_shares(members, bite, [scis]),
+                          "candidates": candidates, "bite": bite,
+                          "gap_shares": family_gap_shares(members, bite, candidates),
                           "comparison": comparison if family != "VAD" else None}
     return result

@@ -26,6 +26,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import torch
 from tqdm import tqdm
 
 from causalvad.data.store import StoreError, open_store
@@ -103,6 +104,15 @@ class BackgroundTrainings:
         """Whether every training has ended (finished or failed); ``wait()`` still reports them."""
         return all(future.done() for future in self.futures)
 
+    def ended(self, runs) -> bool | None:
+        """None while any of ``runs`` still trains (or waits to); else whether all of them finished
+        (a run that was finished before, so not among the jobs, counts as finished)."""
+        wanted = {Path(run) for run in runs}
+        futures = [future for future, job in self.futures.items() if Path(job.run) in wanted]
+        if not all(future.done() for future in futures):
+            return None
+        return all(future.exception() is None for future in futures)
+
     def stop(self) -> None:
         """End the trainings now (this process is failing): cancel the queued ones, terminate the
         workers; each run resumes from its last checkpoint the next time it is trained. Loops until
@@ -141,6 +151,50 @@ class BackgroundTrainings:
         if failures:
             job, error = failures[0]
             raise RuntimeError(f"training {job.label} into {job.run} failed: {error}") from error
+
+
+class Lane:
+    """What ``train_beside`` hands its ``meanwhile``: ``between()``, to call between units of
+    work, takes every thread back once the background trainings have ended; ``wait_for(runs)``
+    waits until those runs have trained (True) or failed (False; ``wait()`` raises it later)."""
+
+    def __init__(self, trainings: "BackgroundTrainings", threads: int, progress: bool, log=None):
+        self.trainings, self.threads, self.progress, self.log = trainings, threads, progress, log
+
+    def between(self) -> None:
+        if torch.get_num_threads() < self.threads and self.trainings.done():
+            torch.set_num_threads(self.threads)
+            _say(self.log, self.progress, f"the trainings have ended: the scoring goes on with {self.threads} threads")
+
+    def wait_for(self, runs: list[Path]) -> bool:
+        while (ended := self.trainings.ended(runs)) is None:
+            time.sleep(POLL_SECONDS)
+        self.between()
+        return ended
+
+
+def train_beside(background: list[TrainingJob], jobs: int, threads: int, meanwhile, progress: bool, log=None) -> None:
+    """Train the ``background`` runs (CausalVAD, which needs VAD's dictionary, and the runs whose
+    scoring can wait); with ``jobs`` > 1 and a thread to spare, in worker processes while this
+    process, on the threads left, runs ``meanwhile(lane)`` (a ``Lane``): the pairs, the other
+    planners' tables and audits, then each background run's as soon as it has trained, so no core
+    idles while there is scoring to do. Without a thread to spare: side by side, then nothing."""
+    pending = unfinished(background)
+    if not pending or jobs < 2 or threads < 2:
+        train_side_by_side(background, jobs, threads, progress, log=log)
+        return
+    processes, threads_each = worker_layout(jobs - 1, threads - 1, len(pending))  # one job and one thread kept here
+    trainings = BackgroundTrainings(pending, processes, threads_each, progress, log)
+    torch.set_num_threads(threads - processes * threads_each)
+    try:
+        _say(log, progress, f"meanwhile, on {torch.get_num_threads()} thread(s): the scoring of everything trained")
+        meanwhile(Lane(trainings, threads, progress, log))
+    except BaseException:
+        trainings.stop()  # the runs resume from their last.pt on the next reproduce
+        raise
+    finally:
+        torch.set_num_threads(threads)
+    trainings.wait()
 
 
 def _train_in_worker(job: TrainingJob, threads: int) -> str:

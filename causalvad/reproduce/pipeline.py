@@ -56,13 +56,7 @@ from causalvad.reproduce.ablations import ablations, dictionary_path, dictionary
 from causalvad.reproduce.closed_loop_tables import closed_loop_tables
 from causalvad.reproduce.controls import stage_log as _log
 from causalvad.reproduce.cross_paradigm import SPARSE_I_STAGES, VAD_METHODS, cross_paradigm_stage
-from causalvad.reproduce.parallel_training import (
-    BackgroundTrainings,
-    TrainingJob,
-    train_side_by_side,
-    unfinished,
-    worker_layout,
-)
+from causalvad.reproduce.parallel_training import TrainingJob, train_beside, train_side_by_side
 from causalvad.reproduce.report import write_figures, write_report
 from causalvad.reproduce.seed_stats import mean_std as _mean_std
 from causalvad.reproduce.seed_stats import planning_cell as _planning_cell
@@ -200,37 +194,6 @@ def _planning_tables(evaluator: _Evaluator, sources: dict, runs: dict) -> dict:
     return tables
 
 
-def _train_beside(background: list[TrainingJob], jobs: int, threads: int, meanwhile, progress: bool) -> None:
-    """Train the ``background`` runs (CausalVAD, which needs VAD's dictionary, and the runs whose
-    scoring can wait); with ``jobs`` > 1 and a thread to spare, in worker processes while this
-    process, on the threads left, runs ``meanwhile(between)`` (the pairs, the other planners'
-    tables and audits: everything that needs none of these runs). ``meanwhile`` calls ``between()``
-    between its units of work, which takes every thread back once the trainings have ended, so
-    no core idles while the scoring goes on. Without a thread to spare: side by side, then nothing."""
-    pending = unfinished(background)
-    if not pending or jobs < 2 or threads < 2:
-        train_side_by_side(background, jobs, threads, progress, log=_log)
-        return
-    processes, threads_each = worker_layout(jobs - 1, threads - 1, len(pending))  # one job and one thread kept here
-    trainings = BackgroundTrainings(pending, processes, threads_each, progress, log=_log)
-    torch.set_num_threads(threads - processes * threads_each)
-
-    def between() -> None:
-        if torch.get_num_threads() < threads and trainings.done():
-            torch.set_num_threads(threads)
-            _log(f"the trainings have ended: the scoring goes on with {threads} threads", progress)
-
-    try:
-        _log(f"meanwhile, on {torch.get_num_threads()} thread(s): everything that needs none of them", progress)
-        meanwhile(between)
-    except BaseException:
-        trainings.stop()  # the runs resume from their last.pt on the next reproduce
-        raise
-    finally:
-        torch.set_num_threads(threads)
-    trainings.wait()
-
-
 def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=None, overrides=(), progress: bool = True,
               closed_loop: bool = False, sparse_i_stages: int = SPARSE_I_STAGES, jobs: int = 1) -> Path:
     """``sparse_i_stages``: the planning stages of the cross-paradigm table's SparseDrive-I rows (``--full`` only).
@@ -271,17 +234,19 @@ def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=Non
     privileged_jobs = family.privileged_jobs(preset, overrides, world, oracle_world, out, seeds, pairs_train)
     vads = _vad_jobs(base_cfg, world, out, seeds)
     train_jobs([*vads, *(job for items in control_jobs.values() for _, job in items),
-                *(job for items in privileged_jobs.values() for job in items)])
+                *privileged_jobs[family.PRIVILEGED], *privileged_jobs[family.PRIVILEGED_ORACLE]])
     causal_jobs = _causal_jobs(base_cfg, world, out, vads, progress)
     interventional_jobs = family.interventional_jobs(base_cfg, world, out, seeds, pairs_train)
-    privileged_scis = family.privileged_scis_jobs(preset, overrides, world, out, privileged_jobs[family.PRIVILEGED], progress)
-    privileged_jobs[family.PRIVILEGED_SCIS] = privileged_scis
+    privileged_jobs[family.PRIVILEGED_SCIS] = family.privileged_scis_jobs(preset, overrides, world, out,
+                                                                          privileged_jobs[family.PRIVILEGED], progress)
     runs = {"VAD": _seed_runs(vads), "CausalVAD": _seed_runs(causal_jobs)}
     control = {method: [(seed, job.run) for seed, job in items] for method, items in control_jobs.items()}
     runs[controls.ORACLE] = control.pop(controls.ORACLE)
     control[family.INTERVENTIONAL] = _seed_runs(interventional_jobs)
     privileged = {name: _seed_runs(items) for name, items in privileged_jobs.items()}
-    later = ("CausalVAD", family.INTERVENTIONAL)  # trained beside the scoring of everything else
+    trained = {**runs, **control, **privileged}
+    # trained beside the scoring of everything else, in this order (the least scoring last)
+    later = ("CausalVAD", family.INTERVENTIONAL, family.PRIVILEGED_INTERVENTIONAL, family.PRIVILEGED_SCIS)
 
     sources: dict[str, list[tuple[int, object]]] = {m: list(r) for m, r in {**runs, **control}.items()}
     for method, name in BASELINES.items():
@@ -296,24 +261,29 @@ def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=Non
         return closed_loop_tables(out, world, planners, routes=routes, seeds=seeds, progress=progress,
                                   reference="VAD" if paired else None)
 
-    def scored_meanwhile(between) -> None:  # what needs none of the `later` runs, planner by planner: its cached files
-        for method, srcs in sources.items():
-            if method not in later:
-                between()
-                _planning_tables(evaluator, {method: srcs}, {method: runs[method]} if method in runs else {})
-        pairs = controls.pairs_stage(world, out / "pairs", preset, progress)
-        for method, srcs in {**runs, **control, **privileged}.items():
-            if method not in (*later, family.PRIVILEGED_SCIS):
-                between()
-                controls.audit_stage(out, world, pairs, {method: srcs}, seeds, progress)
-        if closed_loop or full:
-            _log(f"closed loop of every planner but {' and '.join(later)} ({routes} routes each)", progress)
-            for method, spec in drive_specs.items():
-                if method not in later:
-                    between()
-                    closed_loop_stage({method: spec}, paired=False)  # the cache only
+    def score(method: str, pairs: Path, between) -> None:  # one planner's cached files: tables, audit, closed loop
+        if method in sources:
+            between()
+            _planning_tables(evaluator, {method: sources[method]}, {method: runs[method]} if method in runs else {})
+        if method in trained:
+            between()
+            controls.audit_stage(out, world, pairs, {method: trained[method]}, seeds, progress)
+        if (closed_loop or full) and method in drive_specs:
+            between()
+            closed_loop_stage({method: drive_specs[method]}, paired=False)  # the cache only
 
-    _train_beside([*causal_jobs, *interventional_jobs, *privileged_scis], jobs, threads, scored_meanwhile, progress)
+    def scored_meanwhile(lane) -> None:  # every planner but the `later` ones, then each of those once trained
+        pairs = controls.pairs_stage(world, out / "pairs", preset, progress)
+        for method in dict.fromkeys([*BASELINES, *sources, *trained, *drive_specs]):  # the baselines' tables fit the ego-MLP the audits read
+            if method not in later:
+                score(method, pairs, lane.between)
+        for method in later:
+            if lane.wait_for([run for _, run in trained[method]]):
+                score(method, pairs, lane.between)
+
+    train_beside([job for name in later for job in {**privileged_jobs, "CausalVAD": causal_jobs,
+                                                      family.INTERVENTIONAL: interventional_jobs}[name]],
+                 jobs, threads, scored_meanwhile, progress, log=_log)
 
     _log("evaluating", progress)
     tables = _planning_tables(evaluator, sources, runs)
@@ -380,7 +350,8 @@ def _audit_tables(out: Path, world: Path, oracle_world: Path, preset: str, runs:
     privileged_audits = controls.audit_stage(out, world, pairs, privileged, seeds, progress)
     comparison = compare_audits(audits, reference="VAD")
     return {"audit": comparison, "testbed": testbed_bites(comparison, control=controls.ORACLE),
-            "verdicts": claim_verdicts(comparison), "family": family.family_tables({**audits, **privileged_audits}),
+            "verdicts": claim_verdicts(comparison),
+            "family": family.family_tables({**audits, **privileged_audits}, heuristics=controls.HEURISTICS),
             "world_compare": compare_world_stats(world, oracle_world)}
 
 

@@ -1,14 +1,20 @@
 """reproduce's side-by-side trainings (reproduce/parallel_training.py)."""
 
 import json
-import time
 
 import pytest
 import torch
 
 from causalvad.engine.run_config import run_preset
 from causalvad.engine.checkpoint import load_checkpoint
-from causalvad.reproduce.parallel_training import TrainingJob, _logged_step, train_side_by_side, train_stage, worker_layout
+from causalvad.reproduce.parallel_training import (
+    TrainingJob,
+    _logged_step,
+    train_beside,
+    train_side_by_side,
+    train_stage,
+    worker_layout,
+)
 
 
 def _cfg(seed: int):
@@ -94,31 +100,36 @@ def test_background_trainings_run_while_this_process_works_and_stop_ends_them(sm
     assert not (tmp_path / "endless" / "summary.json").exists()
 
 
-def test_the_background_trainings_run_beside_the_scoring_which_takes_every_thread_back_after_them(small_store, tmp_path):
-    from causalvad.reproduce.pipeline import _train_beside
-
+def test_the_background_trainings_run_beside_the_scoring_which_waits_for_them_and_takes_every_thread_back(small_store, tmp_path):
     before = torch.get_num_threads()
     torch.set_num_threads(2)
     seen = []
 
-    def meanwhile(between):
+    def meanwhile(lane):
         seen.append(torch.get_num_threads())  # the worker has the other thread
-        between()  # the training may still run: the scoring keeps one thread
-        assert torch.get_num_threads() in (1, 2)
-        deadline = time.monotonic() + 120
-        while torch.get_num_threads() < 2 and time.monotonic() < deadline:  # until the training has ended
-            time.sleep(0.2)
-            between()
-        seen.append(torch.get_num_threads())  # taken back
+        lane.between()  # the trainings may still run: the scoring keeps one thread
+        assert lane.wait_for([tmp_path / "c"]) is True  # blocks until c has trained
+        assert (tmp_path / "c" / "summary.json").exists()
+        assert lane.wait_for([tmp_path / "e"]) is True
+        seen.append(torch.get_num_threads())  # every training has ended: taken back
 
     try:
-        _train_beside([TrainingJob("c", _cfg(0), small_store, tmp_path / "c")], jobs=2, threads=2,
-                      meanwhile=meanwhile, progress=False)
+        train_beside([TrainingJob("c", _cfg(0), small_store, tmp_path / "c"), TrainingJob("e", _cfg(2), small_store, tmp_path / "e")],
+                     jobs=2, threads=2, meanwhile=meanwhile, progress=False)
         assert seen == [1, 2]
         assert torch.get_num_threads() == 2  # given back after
         with pytest.raises(ZeroDivisionError):  # a failing scoring stops the training and is raised
-            _train_beside([TrainingJob("d", _cfg(1), small_store, tmp_path / "d")], jobs=2, threads=2,
-                          meanwhile=lambda between: 1 / 0, progress=False)
+            train_beside([TrainingJob("d", _cfg(1), small_store, tmp_path / "d")], jobs=2, threads=2,
+                         meanwhile=lambda lane: 1 / 0, progress=False)
         assert torch.get_num_threads() == 2
     finally:
         torch.set_num_threads(before)
+
+
+def test_waiting_for_a_failed_background_training_says_so_and_the_failure_is_raised_after(small_store, tmp_path):
+    bad = run_preset("smoke", ["train.max_steps=3", "train.batch_size=2"])
+    answers = []
+    with pytest.raises(RuntimeError, match="training broken into"):
+        train_beside([TrainingJob("broken", bad, tmp_path / "no-world", tmp_path / "broken")], jobs=2, threads=2,
+                     meanwhile=lambda lane: answers.append(lane.wait_for([tmp_path / "broken"])), progress=False)
+    assert answers == [False]

@@ -6,7 +6,7 @@ import shutil
 
 import pytest
 
-from causalvad.reproduce import family
+from causalvad.reproduce import controls, family
 from causalvad.reproduce.controls import ORACLE, REFERENCE_PLANNERS
 from causalvad.reproduce.cross_paradigm import EVENT_METRICS, ROWS
 from causalvad.reproduce.pipeline import (
@@ -17,6 +17,7 @@ from causalvad.reproduce.pipeline import (
     reproduce,
 )
 from causalvad.eval.verdicts import CLAIMS
+from causalvad.scis.dictionary import ConfounderDictionary
 
 
 @pytest.fixture(scope="module")
@@ -113,12 +114,19 @@ def test_full_adds_the_ablations_controls_and_cross_paradigm_table(smoke_run, tm
     for rule in ("confident", "matched"):  # each trained on a dictionary of its own
         run = out / "runs" / f"ablation-both-k10-3-6-kmeans++-{rule}-s0"
         assert f"collect: {rule}" in (run / "config.yaml").read_text()
-        assert (out / "dictionaries" / f"k10-3-6-kmeans++-{rule}-s0.safetensors").exists()
+        dictionary = ConfounderDictionary.load(out / "dictionaries" / f"k10-3-6-kmeans++-{rule}-s0.safetensors")
+        assert dictionary.collection["collect"] == rule  # built by the rule it is named for
     assert "which queries the dictionary clusters" in report.read_text()
     # --full: the heuristic de-confounders are trained, audited and compared; the closed loop and highway-env run
-    assert {"VAD, no ego status", "VAD, ego dropout 0.5"} <= set(tables["audit"]["planners"])
+    heuristics = {"VAD, no ego status", "VAD, ego dropout 0.5", "VAD, key-frame weighting 2"}
+    assert heuristics <= set(tables["audit"]["planners"])
     assert "ego_status: none" in (out / "runs" / "ego-none-s0" / "config.yaml").read_text()
     assert "ego_dropout: 0.5" in (out / "runs" / "ego-dropout-s0" / "config.yaml").read_text()
+    assert "keyframe_weight: 2" in (out / "runs" / "keyframe-s0" / "config.yaml").read_text()
+    # each heuristic gets SCIS's columns: its share of every gap of VAD's family
+    vad_family = tables["family"]["VAD"]
+    assert vad_family["candidates"] == ["CausalVAD", *sorted(heuristics, key=list(controls.HEURISTICS).index)]
+    assert set(vad_family["gap_shares"]["causes"]) == {"CausalVAD", *heuristics}
     assert "closed_loop" in tables and tables["meta"]["closed_loop"] is True
     assert "markdown" in tables["highway"] and "intersection-v1" in tables["highway"]["markdown"]
     # the cross-paradigm table: its VAD rows are reproduce's own runs, its event columns Table 8b's numbers
@@ -189,7 +197,7 @@ def test_both_families_are_judged_against_both_controls(smoke_run):
         assert bite["groups"]["causes"]["control"] == block["planners"]["interventional"]
         assert bite["groups"]["spurious"]["control"] == block["planners"]["oracle"]
         assert set(block["gap_shares"]["causes"]) == {block["planners"]["scis"]}
-    assert "### Privileged: plain Privileged" in report.read_text() and "Share of each gap that CausalVAD closes" in report.read_text()
+    assert "### Privileged: plain Privileged" in report.read_text() and "The share of each gap closed by CausalVAD" in report.read_text()
 
 
 def test_audit_table_testbed_and_verdicts(smoke_run):
