@@ -6,7 +6,7 @@ pipeline runs) says so before anything else, since its numbers say nothing about
 Verdicts below ``eval.verdicts.MIN_SEEDS`` seeds read "not judged (1 seed; 3 needed)" and are not
 bold (``eval.verdicts.shown``).
 
-Reads only tables.json's blocks (``main``, ``testbed``, ``verdicts``, ``closed_loop``) and its
+Reads only tables.json's blocks (``main``, ``testbed``, ``family``, ``verdicts``, ``closed_loop``) and its
 ``meta`` (``preset``, ``seeds``, ``checkpoints``).
 """
 
@@ -67,6 +67,13 @@ def summary_lines(tables: dict, meta: dict) -> list[str]:
     if testbed:
         lines.append(f"- Does the testbed bite ({testbed['control']} against {testbed['reference']})? "
                      f"{shown(bite_verdict(testbed))}.")
+    for family, block in (tables.get("family") or {}).items():
+        bite = block["bite"]
+        met = {group: f"{g['better']}/{g['of']}" for group, g in bite["groups"].items() if g["needed"] is not None}
+        outcome = (("bites" if bite["bites"] else "does not bite") if bite["judged"] else
+                   f"not judged ({bite['seeds']} seed{'s' if bite['seeds'] != 1 else ''}; {MIN_SEEDS} needed)")
+        lines.append(f"- The {family} family against its two controls (causes {met['causes']}, agent-borne suites "
+                     f"{met['agent_suites']}, spurious {met['spurious']}): {'**' + outcome + '**' if bite['judged'] else outcome}.")
     for title, verdicts in (("The paper's claims (open loop and audit)", tables.get("verdicts")),
                             ("The paper's closed-loop claims", (tables.get("closed_loop") or {}).get("verdicts"))):
         if verdicts:

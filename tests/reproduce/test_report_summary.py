@@ -75,3 +75,26 @@ def test_the_report_opens_with_its_summary(tmp_path):
     stds = {k: {} for k in tables}
     text = write_report(tmp_path, tables, stds, _meta(), {}).read_text()
     assert text.index("## Summary") < text.index("Smoke run") < text.index("## Settings") < text.index("## Table 1")
+
+
+def _family(seeds, bites=False):
+    groups = {"causes": ("IV", 4, 5, 4), "agent_suites": ("IV", 1, 3, 2), "spurious": ("Oracle", 3, 7, 3),
+              "map_suites": ("Oracle", 0, 2, None)}
+    share = {"metric": "pairs/jaywalker/response_error", "share": 0.25, "ci": [0.1, 0.4], "gap_established": True}
+    bite = {"reference": "VAD", "bites": bites, "judged": seeds >= 3, "seeds": seeds,
+            "groups": {g: {"control": c, "better": b, "of": n, "needed": need, "items": []} for g, (c, b, n, need) in groups.items()}}
+    return {"VAD": {"planners": {"plain": "VAD", "oracle": "Oracle", "interventional": "IV", "scis": "CausalVAD"},
+                    "candidates": ["CausalVAD"], "bite": bite, "gap_shares": {"causes": {"CausalVAD": [share]}}}}
+
+
+def test_each_family_is_summed_up_and_its_gap_shares_listed():
+    one = "\n".join(summary_lines({"family": _family(1)}, _meta(preset="nano")))
+    assert ("- The VAD family against its two controls (causes 4/5, agent-borne suites 1/3, spurious 3/7): "
+            "not judged (1 seed; 3 needed).") in one
+    three = "\n".join(summary_lines({"family": _family(3)}, _meta(preset="nano", seeds=3)))
+    assert "spurious 3/7): **does not bite**." in three  # 1 of 3 agent-borne suites misses its bar of 2
+    text = "\n".join(audit_lines({"audit": {"reference": "VAD", "planners": ["VAD"], "seeds": {"VAD": 1}, "metrics": {}},
+                                  "family": _family(3)}))
+    assert "| agent suites | IV | 1 of 3 | 2 |" in text and "| map suites | Oracle | 0 of 2 | – |" in text
+    assert "Verdict for VAD: **the testbed does not bite**." in text
+    assert "| causes | pairs/jaywalker/response_error | CausalVAD | +0.25 | [+0.10, +0.40] | established |" in text
