@@ -77,7 +77,7 @@ venv: $(VENV)/.installed ## create .venv and install torch and causalvad (editab
 smoke: venv ## the whole pipeline on the smoke preset, closed loop included (about 6 min on 2 CPU cores), into smoke/
 	$(VENV)/bin/causalvad reproduce --preset smoke --out $(SMOKE_OUT) --closed-loop
 
-demo: venv ## the main job on the nano world, closed loop included (about 70 min on 2 CPU cores), into demo/
+demo: venv ## the main job on the nano world, closed loop included (about 85 min on 2 CPU cores), into demo/
 	$(VENV)/bin/causalvad reproduce --preset nano --out $(DEMO_OUT) --closed-loop
 
 test: venv ## the default test suite
