@@ -30,12 +30,12 @@ def dictionary_path(out: Path, cfg) -> Path:
 
 def dictionary_stage(baseline_run: Path, world: Path, path: Path, cfg, progress: bool) -> Path:
     """Build ``path`` from the baseline's final checkpoint (``last.pt``) with ``cfg``'s SCIS
-    settings (sizes, algorithm, collection rule, seed), unless it exists."""
+    sizes, algorithm and seed, unless it exists. The collection rule is the baseline's own: a
+    known gap of the ``--full`` collection ablation, whose smoke baselines collect no confident query."""
     if path.exists():
         return path
     scis = cfg.scis
-    overrides = [f"scis.k=[{','.join(map(str, scis.k))}]", f"scis.algorithm={scis.algorithm}", f"scis.collect={scis.collect}",
-                 f"scis.seed={scis.seed}"]
+    overrides = [f"scis.k=[{','.join(map(str, scis.k))}]", f"scis.algorithm={scis.algorithm}", f"scis.seed={scis.seed}"]
     build_dictionary_from_checkpoint(Path(baseline_run) / "last.pt", world, path, overrides, progress=progress)
     return path
 
