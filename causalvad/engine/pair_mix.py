@@ -216,9 +216,11 @@ def base_scene_keys(pairs_dir) -> dict[str, str]:
     """{fingerprint: token} of every factual arm's base scene: SHA-256 of its ego pose, ego history,
     ego status and map polylines (rounded to the millimetre), the state a base scene fixes."""
     root = Path(pairs_dir)
-    out = {}
+    out, stores = {}, {}
     for split, fact, _ in list_pairs(root):
-        s = open_store(root, split)[fact]
+        if split not in stores:  # one store per split, so each shard is read once, not once per pair
+            stores[split] = open_store(root, split)
+        s = stores[split][fact]
         digest = hashlib.sha256()
         for a in (s.ego_pose, s.ego_history, s.ego_status, s.map_polylines):
             digest.update(np.round(np.asarray(a, np.float64), 3).tobytes())
