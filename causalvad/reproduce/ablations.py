@@ -14,6 +14,7 @@ from causalvad.config import apply_overrides
 from causalvad.engine.dictionary_pipeline import build_dictionary_from_checkpoint
 from causalvad.reproduce.parallel_training import TrainingJob
 from causalvad.reproduce.seed_stats import planning_cell as _planning_cell
+from causalvad.scis.cluster import ClusteringError
 
 DEFAULT_DICTIONARY = ((10, 3, 6), "kmeans++")
 ABLATION_MODES = {"PDM only": "pdm", "IDM only": "idm", "PDM + IDM": "both"}
@@ -30,12 +31,13 @@ def dictionary_path(out: Path, cfg) -> Path:
 
 def dictionary_stage(baseline_run: Path, world: Path, path: Path, cfg, progress: bool) -> Path:
     """Build ``path`` from the baseline's final checkpoint (``last.pt``) with ``cfg``'s SCIS
-    sizes, algorithm and seed, unless it exists. The collection rule is the baseline's own: a
-    known gap of the ``--full`` collection ablation, whose smoke baselines collect no confident query."""
+    sizes, algorithm, collection rule and seed, unless it exists. ``ClusteringError`` when the
+    rule keeps fewer queries of a set than its k (e.g. ``confident`` on a smoke baseline)."""
     if path.exists():
         return path
     scis = cfg.scis
-    overrides = [f"scis.k=[{','.join(map(str, scis.k))}]", f"scis.algorithm={scis.algorithm}", f"scis.seed={scis.seed}"]
+    overrides = [f"scis.k=[{','.join(map(str, scis.k))}]", f"scis.algorithm={scis.algorithm}", f"scis.collect={scis.collect}",
+                 f"scis.seed={scis.seed}"]
     build_dictionary_from_checkpoint(Path(baseline_run) / "last.pt", world, path, overrides, progress=progress)
     return path
 
@@ -50,7 +52,9 @@ def ablations(base_cfg, world: Path, out: Path, evaluator, runs: dict, train_job
                progress: bool) -> dict:
     """PDM/IDM, dictionary sizes, clustering algorithms and which queries the dictionary clusters;
     each a CausalVAD trained from scratch (all of them through ``train_jobs``, side by side under
-    ``--jobs``, once their dictionaries exist)."""
+    ``--jobs``, once their dictionaries exist). A variant whose dictionary cannot be built (its
+    rule keeps too few queries of some seed's baseline) is not trained: its row is left out of the
+    table and ``ablation_not_built`` {table: {row: reason}} says why."""
     k0, algorithm0 = DEFAULT_DICTIONARY
     collect0 = base_cfg.scis.collect
     variants = {("ablation_modules", label): (mode, k0, algorithm0, collect0) for label, mode in ABLATION_MODES.items()}
@@ -59,6 +63,7 @@ def ablations(base_cfg, world: Path, out: Path, evaluator, runs: dict, train_job
     variants.update({("ablation_clustering", algorithm): ("both", k0, algorithm, collect0) for algorithm in ABLATION_ALGORITHMS})
     variants.update({("ablation_collect", collect): ("both", k0, algorithm0, collect) for collect in ABLATION_COLLECT})
     trained: dict = {}  # (mode, k, algorithm, collect) -> (name, [(seed, run)]); the default variant is CausalVAD itself
+    not_built: dict = {}  # (mode, k, algorithm, collect) -> why its dictionary could not be built
     jobs: list[TrainingJob] = []
     for mode, k, algorithm, collect in dict.fromkeys((m, tuple(k), a, c) for m, k, a, c in variants.values()):
         if is_causalvad_variant(base_cfg, mode, k, algorithm, collect):
@@ -66,16 +71,27 @@ def ablations(base_cfg, world: Path, out: Path, evaluator, runs: dict, train_job
         variant = [f"scis.k=[{','.join(map(str, k))}]", f"scis.algorithm={algorithm}", f"scis.collect={collect}",
                    f"scis.mode={mode}"]
         tag = apply_overrides(base_cfg, variant).scis.dictionary_tag
-        name, items = trained.setdefault((mode, k, algorithm, collect), (f"ablation-{mode}-{tag}", []))
-        for seed, vad in runs["VAD"]:
-            cfg = apply_overrides(base_cfg, [*variant, f"scis.seed={seed}", f"train.seed={seed}"])
-            dictionary = dictionary_stage(vad, world, dictionary_path(out, cfg), cfg, progress)
-            jobs.append(TrainingJob(f"{name}-s{seed}", cfg, world, out / "runs" / f"{name}-s{seed}", dictionary))
-            items.append((seed, jobs[-1].run))
+        name, items = f"ablation-{mode}-{tag}", []
+        variant_jobs = []
+        try:
+            for seed, vad in runs["VAD"]:
+                cfg = apply_overrides(base_cfg, [*variant, f"scis.seed={seed}", f"train.seed={seed}"])
+                dictionary = dictionary_stage(vad, world, dictionary_path(out, cfg), cfg, progress)
+                variant_jobs.append(TrainingJob(f"{name}-s{seed}", cfg, world, out / "runs" / f"{name}-s{seed}", dictionary))
+                items.append((seed, variant_jobs[-1].run))
+        except ClusteringError as e:
+            not_built[(mode, k, algorithm, collect)] = f"seed {seed}'s dictionary: {e}"
+            continue
+        jobs += variant_jobs
+        trained[(mode, k, algorithm, collect)] = (name, items)
     train_jobs(jobs)
 
     result = {"ablation_modules": {}, "ablation_dictionary_size": {}, "ablation_clustering": {}, "ablation_collect": {}}
     for (table, label), (mode, k, algorithm, collect) in variants.items():
-        name, items = trained.get((mode, tuple(k), algorithm, collect), ("CausalVAD", runs["CausalVAD"]))
+        key = (mode, tuple(k), algorithm, collect)
+        if key in not_built:
+            result.setdefault("ablation_not_built", {}).setdefault(table, {})[label] = not_built[key]
+            continue
+        name, items = trained.get(key, ("CausalVAD", runs["CausalVAD"]))
         result[table][label] = _planning_cell([evaluator.metrics(name, s, run, "val") for s, run in items])
     return result

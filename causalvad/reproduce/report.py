@@ -111,6 +111,8 @@ def write_report(out: Path, tables: dict, stds: dict, meta: dict, figures: dict)
                        ("ablation_collect", "Ablation: which queries the dictionary clusters (scis.collect)")):
         if key in tables:
             lines += ["", f"## {title} (split: val)", "", *_planning_rows(tables[key], stds[key], seeds)]
+            for row, reason in (tables.get("ablation_not_built") or {}).get(key, {}).items():
+                lines += ["", f"Not trained: **{row}**, its dictionary could not be built ({reason})."]
     if "closed_loop" in tables:
         lines += ["", *closed_loop_lines(tables["closed_loop"])]
     highway = tables.get("highway") or {}

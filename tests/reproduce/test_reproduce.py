@@ -17,6 +17,7 @@ from causalvad.reproduce.pipeline import (
     reproduce,
 )
 from causalvad.eval.verdicts import CLAIMS
+from causalvad.scis.dictionary import ConfounderDictionary
 
 
 @pytest.fixture(scope="module")
@@ -104,16 +105,23 @@ def test_full_adds_the_ablations_controls_and_cross_paradigm_table(smoke_run, tm
     assert set(tables["ablation_modules"]) == {"PDM only", "IDM only", "PDM + IDM"}
     assert set(tables["ablation_dictionary_size"]) == {"(5,2,3)", "(10,3,6)", "(20,5,10)"}
     assert set(tables["ablation_clustering"]) == {"kmeans", "kmedoids", "kmeans++"}
-    assert set(tables["ablation_collect"]) == {"all", "confident", "matched"}
+    not_built = tables.get("ablation_not_built", {}).get("ablation_collect", {})
+    assert set(tables["ablation_collect"]) | set(not_built) == {"all", "confident", "matched"}
     # the default variant is the main CausalVAD run, not a second training of it
     main = tables["main"]["CausalVAD"]
     assert tables["ablation_modules"]["PDM + IDM"] == {"L2": main["L2"], "collision": main["collision"]}
     assert (out / "runs" / "ablation-pdm-k10-3-6-kmeans++-s0" / "summary.json").exists()
     assert tables["ablation_collect"]["all"] == tables["ablation_modules"]["PDM + IDM"]
-    for rule in ("confident", "matched"):  # each trained on a dictionary of its own
+    for rule in ("confident", "matched"):  # each trained on a dictionary built by its own rule, or said why not
+        if rule in not_built:  # a 4-step smoke VAD is confident about no query
+            assert "rows collected" in not_built[rule] and f"Not trained: **{rule}**" in report.read_text()
+            assert not (out / "runs" / f"ablation-both-k10-3-6-kmeans++-{rule}-s0").exists()
+            continue
         run = out / "runs" / f"ablation-both-k10-3-6-kmeans++-{rule}-s0"
         assert f"collect: {rule}" in (run / "config.yaml").read_text()
-        assert (out / "dictionaries" / f"k10-3-6-kmeans++-{rule}-s0.safetensors").exists()
+        built = ConfounderDictionary.load(out / "dictionaries" / f"k10-3-6-kmeans++-{rule}-s0.safetensors")
+        assert built.collection["collect"] == rule
+    assert "matched" in tables["ablation_collect"]  # matched needs no confidence: smoke builds it
     assert "which queries the dictionary clusters" in report.read_text()
     # --full: the heuristic de-confounders are trained, audited and compared; the closed loop and highway-env run
     heuristics = {"VAD, no ego status", "VAD, ego dropout 0.5", "VAD, key-frame weighting 2"}
