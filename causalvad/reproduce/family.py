@@ -84,13 +84,14 @@ def privileged_jobs(preset: str, overrides, world: Path, oracle_world: Path, out
 
 
 def privileged_scis_jobs(preset: str, overrides, world: Path, out: Path, plain: list[TrainingJob],
-                         progress: bool) -> list[TrainingJob]:
+                         progress: bool, build: bool = True) -> list[TrainingJob]:
     """The privileged planner + IDM of every seed, from scratch, each on a dictionary built from
-    that seed's trained plain planner (OUT/dictionaries/privileged-s{seed}.safetensors)."""
+    that seed's trained plain planner (OUT/dictionaries/privileged-s{seed}.safetensors);
+    ``build``: build the dictionaries that do not exist yet (else only name them)."""
     jobs = []
     for seed, job in enumerate(plain):
         path = out / "dictionaries" / f"privileged-s{seed}.safetensors"
-        if not path.exists():
+        if build and not path.exists():
             build_dictionary_from_checkpoint(Path(job.run) / "last.pt", world, path,
                                              [*PRIVILEGED_DICTIONARY, f"scis.seed={seed}"], progress=progress)
         cfg = _privileged_cfg(preset, overrides, seed, (*PRIVILEGED_DICTIONARY, "scis.mode=idm", f"scis.seed={seed}"))

@@ -89,25 +89,45 @@ def train_side_by_side(jobs: list[TrainingJob], max_jobs: int, threads: int, pro
     BackgroundTrainings(pending, processes, per_job, progress, log).wait()
 
 
+def _ready(job: TrainingJob) -> bool:
+    """Whether ``job`` can start: it needs no dictionary, or its dictionary has been built."""
+    return job.dictionary is None or Path(job.dictionary).exists()
+
+
 class BackgroundTrainings:
     """``jobs`` training in ``processes`` spawned worker processes of ``threads_each`` torch threads,
-    while this process goes on with other work; ``wait()`` shows their progress until they end."""
+    while this process goes on with other work; ``wait()`` shows their progress until they end.
+
+    The jobs start in their order. From the first one whose dictionary is not built yet, they are
+    held (so the order is kept) until ``release()``, which this process calls once it has built them."""
 
     def __init__(self, jobs: list[TrainingJob], processes: int, threads_each: int, progress: bool, log=None):
-        self.jobs, self.progress = jobs, progress
+        self.jobs, self.progress, self.threads_each = jobs, progress, threads_each
         _say(log, progress, f"training {', '.join(j.label for j in jobs)} in {processes} worker process{'es' if processes > 1 else ''}, "
                             f"{threads_each} thread{'s' if threads_each > 1 else ''} each (--jobs)")
         self.pool = concurrent.futures.ProcessPoolExecutor(processes, mp_context=multiprocessing.get_context("spawn"))
-        self.futures = {self.pool.submit(_train_in_worker, job, threads_each): job for job in jobs}
+        first_held = next((i for i, job in enumerate(jobs) if not _ready(job)), len(jobs))
+        self.held = list(jobs[first_held:])
+        self.futures = {self.pool.submit(_train_in_worker, job, threads_each): job for job in jobs[:first_held]}
+
+    def release(self) -> None:
+        """Queue the held jobs, in order; each one's dictionary must exist by now."""
+        missing = [job for job in self.held if not _ready(job)]
+        if missing:
+            raise FileNotFoundError(f"training {missing[0].label}: its dictionary {missing[0].dictionary} was not built")
+        self.futures.update({self.pool.submit(_train_in_worker, job, self.threads_each): job for job in self.held})
+        self.held = []
 
     def done(self) -> bool:
         """Whether every training has ended (finished or failed); ``wait()`` still reports them."""
-        return all(future.done() for future in self.futures)
+        return not self.held and all(future.done() for future in self.futures)
 
     def ended(self, runs) -> bool | None:
-        """None while any of ``runs`` still trains (or waits to); else whether all of them finished
-        (a run that was finished before, so not among the jobs, counts as finished)."""
+        """None while any of ``runs`` still trains (or waits to, or is held); else whether all of them
+        finished (a run that was finished before, so not among the jobs, counts as finished)."""
         wanted = {Path(run) for run in runs}
+        if any(Path(job.run) in wanted for job in self.held):
+            return None
         futures = [future for future, job in self.futures.items() if Path(job.run) in wanted]
         if not all(future.done() for future in futures):
             return None
@@ -131,6 +151,7 @@ class BackgroundTrainings:
     def wait(self) -> None:
         """Block until every training ended; raise the first failure (naming its run) after the rest finished."""
         failures: list[tuple[TrainingJob, BaseException]] = []
+        self.release()  # nothing is left held once this process waits
         bars = _Bars(self.jobs, self.progress)
         remaining = set(self.futures)
         try:
@@ -167,26 +188,37 @@ class Lane:
             _say(self.log, self.progress, f"the trainings have ended: the scoring goes on with {self.threads} threads")
 
     def wait_for(self, runs: list[Path]) -> bool:
+        if any(Path(job.run) in {Path(r) for r in runs} for job in self.trainings.held):
+            raise RuntimeError("waiting for a held training: release() the background trainings first")
         while (ended := self.trainings.ended(runs)) is None:
             time.sleep(POLL_SECONDS)
         self.between()
         return ended
 
 
-def train_beside(background: list[TrainingJob], jobs: int, threads: int, meanwhile, progress: bool, log=None) -> None:
-    """Train the ``background`` runs (CausalVAD, which needs VAD's dictionary, and the runs whose
-    scoring can wait); with ``jobs`` > 1 and a thread to spare, in worker processes while this
-    process, on the threads left, runs ``meanwhile(lane)`` (a ``Lane``): the pairs, the other
+def train_beside(background: list[TrainingJob], jobs: int, threads: int, meanwhile, progress: bool, log=None,
+                 prepare=None) -> None:
+    """Train the ``background`` runs (those whose scoring can wait, and CausalVAD, which needs VAD's
+    dictionary); with ``jobs`` > 1 and a thread to spare, in worker processes while this process,
+    on the threads left, runs ``prepare()`` (builds the dictionaries the held jobs need:
+    ``BackgroundTrainings``) and then ``meanwhile(lane)`` (a ``Lane``): the pairs, the other
     planners' tables and audits, then each background run's as soon as it has trained, so no core
-    idles while there is scoring to do. Without a thread to spare: side by side, then nothing."""
+    idles while there is scoring to do. Without a thread to spare: ``prepare()``, the trainings
+    side by side, then nothing."""
     pending = unfinished(background)
     if not pending or jobs < 2 or threads < 2:
+        if prepare is not None:
+            prepare()
         train_side_by_side(background, jobs, threads, progress, log=log)
         return
     processes, threads_each = worker_layout(jobs - 1, threads - 1, len(pending))  # one job and one thread kept here
     trainings = BackgroundTrainings(pending, processes, threads_each, progress, log)
     torch.set_num_threads(threads - processes * threads_each)
     try:
+        if prepare is not None:
+            _say(log, progress, f"meanwhile, on {torch.get_num_threads()} thread(s): what the held trainings need")
+            prepare()
+        trainings.release()
         _say(log, progress, f"meanwhile, on {torch.get_num_threads()} thread(s): the scoring of everything trained")
         meanwhile(Lane(trainings, threads, progress, log))
     except BaseException:

@@ -152,13 +152,16 @@ def _vad_jobs(base_cfg, world: Path, out: Path, seeds: int) -> list[TrainingJob]
                         out / "runs" / f"vad-s{seed}") for seed in range(seeds)]
 
 
-def _causal_jobs(base_cfg, world: Path, out: Path, vads: list[TrainingJob], progress: bool) -> list[TrainingJob]:
-    """CausalVAD of every seed, from scratch; builds each seed's confounder dictionary from its trained VAD."""
+def _causal_jobs(base_cfg, world: Path, out: Path, vads: list[TrainingJob], progress: bool, build: bool = True) -> list[TrainingJob]:
+    """CausalVAD of every seed, from scratch, on each seed's confounder dictionary from its trained
+    VAD; ``build``: build the dictionaries that do not exist yet (else only name them)."""
     causal_jobs = []
     for seed, vad in enumerate(vads):
-        _log(f"seed {seed}: building the confounder dictionary", progress)
         dict_cfg = apply_overrides(base_cfg, [f"scis.seed={seed}"])
-        dictionary = dictionary_stage(vad.run, world, dictionary_path(out, dict_cfg), dict_cfg, progress)
+        dictionary = dictionary_path(out, dict_cfg)
+        if build and not dictionary.exists():
+            _log(f"seed {seed}: building the confounder dictionary", progress)
+            dictionary_stage(vad.run, world, dictionary, dict_cfg, progress)
         causal_cfg = apply_overrides(base_cfg, [f"train.seed={seed}", "scis.mode=both", f"scis.seed={seed}"])
         causal_jobs.append(TrainingJob(f"causalvad-s{seed}", causal_cfg, world, out / "runs" / f"causalvad-s{seed}", dictionary))
     return causal_jobs
@@ -235,18 +238,27 @@ def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=Non
     vads = _vad_jobs(base_cfg, world, out, seeds)
     train_jobs([*vads, *(job for items in control_jobs.values() for _, job in items),
                 *privileged_jobs[family.PRIVILEGED], *privileged_jobs[family.PRIVILEGED_ORACLE]])
-    causal_jobs = _causal_jobs(base_cfg, world, out, vads, progress)
+    causal_jobs = _causal_jobs(base_cfg, world, out, vads, progress, build=False)
     interventional_jobs = family.interventional_jobs(base_cfg, world, out, seeds, pairs_train)
-    privileged_jobs[family.PRIVILEGED_SCIS] = family.privileged_scis_jobs(preset, overrides, world, out,
-                                                                          privileged_jobs[family.PRIVILEGED], progress)
+    privileged_plain = privileged_jobs[family.PRIVILEGED]
+    privileged_jobs[family.PRIVILEGED_SCIS] = family.privileged_scis_jobs(preset, overrides, world, out, privileged_plain,
+                                                                          progress, build=False)
+
+    def build_dictionaries() -> None:  # beside the first background training, which needs none
+        from threadpoolctl import threadpool_limits  # scikit-learn's: its k-means must not spin on the worker's core
+
+        with threadpool_limits(limits=torch.get_num_threads()):
+            _causal_jobs(base_cfg, world, out, vads, progress)
+            family.privileged_scis_jobs(preset, overrides, world, out, privileged_plain, progress)
     runs = {"VAD": _seed_runs(vads), "CausalVAD": _seed_runs(causal_jobs)}
     control = {method: [(seed, job.run) for seed, job in items] for method, items in control_jobs.items()}
     runs[controls.ORACLE] = control.pop(controls.ORACLE)
     control[family.INTERVENTIONAL] = _seed_runs(interventional_jobs)
     privileged = {name: _seed_runs(items) for name, items in privileged_jobs.items()}
     trained = {**runs, **control, **privileged}
-    # trained beside the scoring of everything else, in this order (the least scoring last)
-    later = ("CausalVAD", family.INTERVENTIONAL, family.PRIVILEGED_INTERVENTIONAL, family.PRIVILEGED_SCIS)
+    # trained beside the scoring of everything else, in this order: first one that needs no
+    # dictionary (this process builds them meanwhile), the least scoring last
+    later = (family.INTERVENTIONAL, "CausalVAD", family.PRIVILEGED_INTERVENTIONAL, family.PRIVILEGED_SCIS)
 
     sources: dict[str, list[tuple[int, object]]] = {m: list(r) for m, r in {**runs, **control}.items()}
     for method, name in BASELINES.items():
@@ -283,7 +295,7 @@ def reproduce(preset: str, out, seeds: int = 1, full: bool = False, data_dir=Non
 
     train_beside([job for name in later for job in {**privileged_jobs, "CausalVAD": causal_jobs,
                                                       family.INTERVENTIONAL: interventional_jobs}[name]],
-                 jobs, threads, scored_meanwhile, progress, log=_log)
+                 jobs, threads, scored_meanwhile, progress, log=_log, prepare=build_dictionaries)
 
     _log("evaluating", progress)
     tables = _planning_tables(evaluator, sources, runs)

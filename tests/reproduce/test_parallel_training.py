@@ -133,3 +133,41 @@ def test_waiting_for_a_failed_background_training_says_so_and_the_failure_is_rai
         train_beside([TrainingJob("broken", bad, tmp_path / "no-world", tmp_path / "broken")], jobs=2, threads=2,
                      meanwhile=lambda lane: answers.append(lane.wait_for([tmp_path / "broken"])), progress=False)
     assert answers == [False]
+
+
+def test_a_job_whose_dictionary_is_not_built_is_held_with_the_jobs_after_it_until_prepare_built_it(small_store, tmp_path):
+    from causalvad.engine.dictionary_pipeline import build_dictionary_from_checkpoint
+    from causalvad.reproduce.parallel_training import BackgroundTrainings
+
+    train_stage(_cfg(0), small_store, tmp_path / "base", None, progress=False)
+    dictionary = tmp_path / "dict.safetensors"
+    scis = run_preset("smoke", ["train.max_steps=3", "train.batch_size=2", "scis.mode=idm"])
+    jobs = [TrainingJob("first", _cfg(1), small_store, tmp_path / "first"),
+            TrainingJob("scis", scis, small_store, tmp_path / "scis", dictionary),
+            TrainingJob("after", _cfg(2), small_store, tmp_path / "after")]  # needs nothing, but keeps its place
+
+    held = BackgroundTrainings(jobs, 1, 1, progress=False)
+    try:
+        assert [job.label for job in held.held] == ["scis", "after"]
+        assert held.ended([tmp_path / "after"]) is None and not held.done()
+        with pytest.raises(FileNotFoundError, match="training scis: its dictionary .*dict.safetensors was not built"):
+            held.release()
+    finally:
+        held.stop()
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    seen = []
+
+    def prepare():  # runs beside "first"; the held jobs have not started
+        seen.append([(tmp_path / name).exists() for name in ("scis", "after")])
+        build_dictionary_from_checkpoint(tmp_path / "base" / "last.pt", small_store, dictionary, [], progress=False)
+
+    try:
+        train_beside(jobs, jobs=2, threads=2, progress=False, prepare=prepare,
+                     meanwhile=lambda lane: seen.append(lane.wait_for([tmp_path / "scis", tmp_path / "after"])))
+    finally:
+        torch.set_num_threads(before)
+    assert seen == [[False, False], True]
+    assert all((tmp_path / name / "summary.json").exists() for name in ("first", "scis", "after"))
+    assert "mode: idm" in (tmp_path / "scis" / "config.yaml").read_text()
