@@ -15,9 +15,10 @@ Stages (each skipped when its output is already complete, so an interrupted run 
 The audit's stages (oracle world, oracle runs, pairs, audits) are in reproduce/controls.py; the
 interventional controls, the privileged planner family and each family's bite in
 reproduce/family.py; the ablations and the dictionaries in reproduce/ablations.py. With ``jobs`` > 1
-every seed's VAD, oracle and privileged planners train side by side, then CausalVAD, VAD's
-interventional control and the privileged planner + SCIS train in a worker process while this one
-scores everything that needs none of them (reproduce/parallel_training.py); ``--full``'s ablation
+every seed's VAD, oracle and privileged planners train side by side, then VAD's interventional
+control, CausalVAD and the privileged interventional control and + SCIS train in a worker process
+while this one builds the dictionaries (before the worker reaches the first run that needs one)
+and scores everything that needs none of them (reproduce/parallel_training.py); ``--full``'s ablation
 models, SparseDrive baselines and SparseDrive + SCIS models each train side by side.
 """
 
