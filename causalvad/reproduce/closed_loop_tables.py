@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from causalvad.data.fingerprint import world_record
 from causalvad.eval.verdicts import CLOSED_LOOP_CLAIMS, claim_verdicts, shown
 from causalvad.filenames import seed_stem
 from causalvad.jsonfile import write_json
@@ -79,6 +80,7 @@ def drive_planner(world_dir: Path, spec: str, seed: int, routes: int, inertia_ro
     planner, record = make_planner(spec, world_dir, None, seed=seed, cache_dir=cache_dir)
     closed = run_drive(world, "val", planner, routes=routes, batch=batch, progress=progress, label=label or Path(spec).name)
     closed["planner"], closed["planner_record"] = spec, record
+    closed.update(world_record(world_dir))  # the block is a DRIVE.json: drive-compare checks its world
     inertia = run_inertia(world, planner, routes=inertia_routes, batch=batch)
     shifted = shifted_world(world, shift)
     perturbs = {"none": None} if spec in ("expert", "always-brake") else PERTURBATIONS

@@ -47,12 +47,15 @@ def test_slug_and_shift():
         clt.shifted_world(world_preset("smoke"), {"road_width": 4.0})
 
 
-def test_tables_cached_per_planner_and_seed(tables):
+def test_tables_cached_per_planner_and_seed(tables, world_dir):
     out, _, t = tables
     files = sorted(p.name for p in (out / "drive").iterdir())
     assert files == ["always-brake-s0.json", "constant-velocity-s0.json"]  # a seedless spec is driven once
     cached = json.loads((out / "drive" / "constant-velocity-s0.json").read_text())
     assert cached["routes"] == 2 and set(cached["zero_shot"]) == set(clt.PERTURBATIONS)
+    from causalvad.data.fingerprint import world_fingerprint  # the block is a DRIVE.json that drive-compare checks
+
+    assert cached["closed_loop"]["world_fingerprint"] == world_fingerprint(world_dir)
     cv, brake = t["closed_loop"]["Constant velocity"], t["closed_loop"]["Always brake"]
     assert cv["driving_score"]["n"] == 1 and cv["driving_score"]["std"] == 0.0
     assert brake["route_completion"]["mean"] < 0.05 and brake["inertia_start_rate"]["mean"] == 0.0
