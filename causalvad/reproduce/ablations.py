@@ -65,25 +65,24 @@ def ablations(base_cfg, world: Path, out: Path, evaluator, runs: dict, train_job
     trained: dict = {}  # (mode, k, algorithm, collect) -> (name, [(seed, run)]); the default variant is CausalVAD itself
     not_built: dict = {}  # (mode, k, algorithm, collect) -> why its dictionary could not be built
     jobs: list[TrainingJob] = []
-    for mode, k, algorithm, collect in dict.fromkeys((m, tuple(k), a, c) for m, k, a, c in variants.values()):
+    for key in dict.fromkeys((m, tuple(k), a, c) for m, k, a, c in variants.values()):
+        mode, k, algorithm, collect = key
         if is_causalvad_variant(base_cfg, mode, k, algorithm, collect):
             continue
         variant = [f"scis.k=[{','.join(map(str, k))}]", f"scis.algorithm={algorithm}", f"scis.collect={collect}",
                    f"scis.mode={mode}"]
-        tag = apply_overrides(base_cfg, variant).scis.dictionary_tag
-        name, items = f"ablation-{mode}-{tag}", []
-        variant_jobs = []
+        name = f"ablation-{mode}-{apply_overrides(base_cfg, variant).scis.dictionary_tag}"
+        seeded: list[tuple[int, TrainingJob]] = []
         try:
             for seed, vad in runs["VAD"]:
                 cfg = apply_overrides(base_cfg, [*variant, f"scis.seed={seed}", f"train.seed={seed}"])
                 dictionary = dictionary_stage(vad, world, dictionary_path(out, cfg), cfg, progress)
-                variant_jobs.append(TrainingJob(f"{name}-s{seed}", cfg, world, out / "runs" / f"{name}-s{seed}", dictionary))
-                items.append((seed, variant_jobs[-1].run))
+                seeded.append((seed, TrainingJob(f"{name}-s{seed}", cfg, world, out / "runs" / f"{name}-s{seed}", dictionary)))
         except ClusteringError as e:
-            not_built[(mode, k, algorithm, collect)] = f"seed {seed}'s dictionary: {e}"
+            not_built[key] = f"seed {seed}'s dictionary: {e}"
             continue
-        jobs += variant_jobs
-        trained[(mode, k, algorithm, collect)] = (name, items)
+        jobs += [job for _, job in seeded]
+        trained[key] = (name, [(seed, job.run) for seed, job in seeded])
     train_jobs(jobs)
 
     result = {"ablation_modules": {}, "ablation_dictionary_size": {}, "ablation_clustering": {}, "ablation_collect": {}}
