@@ -188,7 +188,8 @@ class Lane:
             _say(self.log, self.progress, f"the trainings have ended: the scoring goes on with {self.threads} threads")
 
     def wait_for(self, runs: list[Path]) -> bool:
-        if any(Path(job.run) in {Path(r) for r in runs} for job in self.trainings.held):
+        wanted = {Path(run) for run in runs}
+        if any(Path(job.run) in wanted for job in self.trainings.held):
             raise RuntimeError("waiting for a held training: release() the background trainings first")
         while (ended := self.trainings.ended(runs)) is None:
             time.sleep(POLL_SECONDS)
