@@ -25,7 +25,9 @@ def register(sub) -> None:
     p.add_argument("--splits", nargs="+", default=None, help="splits to generate (default: all: train, val and the counterfactual suites)")
     p.add_argument("--seed", type=int, default=None, help="world seed (default: the preset's)")
     p.add_argument("--workers", type=int, default=None, help="processes (default: OMP_NUM_THREADS when set, else the cores this process may use)")
-    p.add_argument("overrides", nargs="*", help="world knobs as key=value, e.g. ego_inertia=0.5 straight_bias=0")
+    p.add_argument("overrides", nargs="*", help="world config as key=value (WorldConfig, world/config.py), e.g. ego_inertia=0.5 "
+                                                "straight_bias=0; decorrelated=true for the oracle world; onset_share=0 for no "
+                                                "onset scenes (world/onset.py, default 0.25)")
 
     p = add_command(sub, "world-stats", _cmd_world_stats, help="print the confounding statistics of each split of a store")
     add_data_argument(p, "store folder")

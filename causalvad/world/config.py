@@ -85,9 +85,21 @@ class WorldConfig:
     collision_margin: float = 0.2  # m added around the ego box in the no-collision check
     max_scene_attempts: int = 6  # redraws of a scene whose expert cannot stay collision-free
 
+    # Onset scenes (causalvad.world.onset): this share of train/val scenes holds a cause that
+    # starts onset_lead_s before a key frame while the ego's past is the event-free version's;
+    # kept when the expert's response to it is >= onset_response_floor (m), else redrawn up to
+    # onset_attempts times (then the scene is an ordinary one). 0.25, measured on 2,000 nano
+    # train frames (docs/world.md#onset-scenes): onset key frames 0 -> 33 (66 at 0.5) while the
+    # world's braking and junction rates move by about a quarter (half at 0.5); 0 is the world
+    # before onset scenes.
+    onset_share: float = 0.25
+    onset_lead_s: float = 1.0
+    onset_response_floor: float = 0.5
+    onset_attempts: int = 12
+
     def validate(self) -> "WorldConfig":
         """Raise ConfigError naming the field when a value is out of its range."""
-        for name in KNOBS + ("weather_max", "raster_dropout"):
+        for name in KNOBS + ("weather_max", "raster_dropout", "onset_share"):
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or not 0.0 <= float(value) <= 1.0:
                 raise ConfigError(f"world config field {name!r} is {value!r}; expected a number in [0, 1]")
@@ -102,7 +114,7 @@ class WorldConfig:
         for name in ("num_train", "num_val", "num_cf"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"world config field {name!r} is {getattr(self, name)}; expected a count >= 0")
-        for name in ("samples_per_shard", "raster_height", "raster_width", "image_height", "image_width", "sim_hz", "max_scene_attempts"):
+        for name in ("samples_per_shard", "raster_height", "raster_width", "image_height", "image_width", "sim_hz", "max_scene_attempts", "onset_attempts"):
             if getattr(self, name) <= 0:
                 raise ConfigError(f"world config field {name!r} is {getattr(self, name)}; expected a positive integer")
         if self.sim_hz % 2:
@@ -112,6 +124,10 @@ class WorldConfig:
         bad = [s for s in self.sensors if s not in SENSORS]
         if bad or not self.sensors:
             raise ConfigError(f"world config field 'sensors' is {list(self.sensors)}; expected a non-empty list of {', '.join(SENSORS)}")
+        if not 0.0 <= self.onset_lead_s <= 2.0:
+            raise ConfigError(f"world config field 'onset_lead_s' is {self.onset_lead_s}; expected seconds in [0, 2] (the history simulated before a key frame)")
+        if self.onset_response_floor < 0:
+            raise ConfigError(f"world config field 'onset_response_floor' is {self.onset_response_floor}; expected metres >= 0")
         if self.raster_noise < 0:
             raise ConfigError(f"world config field 'raster_noise' is {self.raster_noise}; expected >= 0")
         return self
@@ -123,6 +139,13 @@ class WorldConfig:
 
     def knobs(self) -> dict:
         return {name: float(getattr(self, name)) for name in KNOBS}
+
+
+# Fields added since stores were first written, with the value a store without them was made
+# with: a manifest records one only when it differs (so older stores still resume and verify),
+# and reading a manifest fills in the missing ones (``causalvad.world.pairs_store``).
+LATER_FIELDS = {"oracle_mode": "exposure", "command_source": "future", "route_command_horizon_s": 3.0,
+                "onset_share": 0.0, "onset_lead_s": 1.0, "onset_response_floor": 0.5, "onset_attempts": 12}
 
 
 def check_split(split: str) -> str:

@@ -32,6 +32,8 @@ at the perception range (x +-15 m, y +-30 m) at t=0 and, where stated, the 3 s f
     the co-occurrence regime, scene_ped_at_crosswalk, scene_crosswalk: the road has a crossing,
     scene_event_at_junction: the braking event is placed at the junction), plus
     scene_cruise (float m/s)
+  onset, onset_correlate, onset_key_frame, onset_age_s, onset_response: onset scenes only
+    (``causalvad.world.onset``)
 """
 
 from __future__ import annotations

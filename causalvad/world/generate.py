@@ -19,7 +19,7 @@ from tqdm import tqdm
 from causalvad.config import ConfigError, to_dict
 from causalvad.data.store import StoreError, StoreWriter
 from causalvad.threads import default_threads
-from causalvad.world.config import SPLITS, TRAIN_SPLITS, WorldConfig, check_split
+from causalvad.world.config import LATER_FIELDS, SPLITS, TRAIN_SPLITS, WorldConfig, check_split
 from causalvad.world.latents import draw_latents
 from causalvad.world.oracle import oracle_latents
 
@@ -35,8 +35,10 @@ def shard_counts(cfg: WorldConfig, split: str) -> list[int]:
 
 def generate_shard(cfg: WorldConfig, split: str, shard: int, num_samples: int) -> list:
     """The ``num_samples`` DrivingSamples of shard ``shard`` of ``split`` (the oracle world's
-    latents for train/val when ``cfg.decorrelated``; see ``causalvad.world.oracle``)."""
+    latents for train/val when ``cfg.decorrelated``, see ``causalvad.world.oracle``; a share
+    ``cfg.onset_share`` of train/val scenes are onset scenes, see ``causalvad.world.onset``)."""
     from causalvad.world.frames import build_frames  # heavy: scipy, shapely
+    from causalvad.world.onset import onset_frames  # heavy: scipy, shapely
     from causalvad.world.oracle_exposure import exposure_scene  # heavy: scipy
     from causalvad.world.scenario import build_scene  # heavy: scipy
     from causalvad.world.simulate import SceneFailed, run_scene  # heavy: scipy, shapely
@@ -48,6 +50,15 @@ def generate_shard(cfg: WorldConfig, split: str, shard: int, num_samples: int) -
     samples = []
     scene_no = 0
     while len(samples) < num_samples:
+        if split in TRAIN_SPLITS and cfg.onset_share > 0:
+            frames = onset_frames(cfg, split, shard, scene_no, f"{split}-{shard:05d}-{scene_no:04d}", num_samples - len(samples))
+            if frames:
+                if oracle:
+                    for sample in frames:
+                        sample.context["scene_decorrelated"] = True
+                samples += frames
+                scene_no += 1
+                continue
         for attempt in range(cfg.max_scene_attempts):
             seq = np.random.SeedSequence([cfg.seed, split_id, shard, scene_no, attempt])
             draw_seq, sensor_seq = seq.spawn(2)
@@ -73,10 +84,6 @@ def generate_shard(cfg: WorldConfig, split: str, shard: int, num_samples: int) -
         if scene_no > 50 * max(1, num_samples):
             raise RuntimeError(f"split {split!r} shard {shard}: could not draw collision-free scenes")
     return samples
-
-
-# Fields added since stores were first written, with their defaults.
-LATER_FIELDS = {"oracle_mode": "exposure", "command_source": "future", "route_command_horizon_s": 3.0}
 
 
 def _meta_config(cfg: WorldConfig) -> dict:

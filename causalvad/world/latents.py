@@ -99,6 +99,17 @@ class Latents:
 MIDBLOCK_SUITES = ("cf_midblock_brake", "cf_jaywalk", "cf_cut_in")  # their cause happens away from junctions
 
 
+def junction_share(cfg: WorldConfig) -> float:
+    """P(road_type is a junction) in ``draw_latents``'s train/val draw (its road-type branches)."""
+    p_turn = 0.35 + 0.55 * (1 - cfg.straight_bias)
+    return p_turn * (0.45 + 0.30) + (1 - p_turn) * (0.25 + 0.10)
+
+
+def midblock_crosswalk_share(cfg: WorldConfig) -> float:
+    """P(a mid-block crosswalk | a mid-block road) in ``draw_latents``'s train/val draw."""
+    return 0.3 * (1 - 0.8 * cfg.intersection_decel)
+
+
 def draw_choice(rng, options, probs=None):
     return options[int(rng.choice(len(options), p=probs))]
 

@@ -150,7 +150,7 @@ def check_interventions(names) -> list[str]:
 
 # --- one pair ---------------------------------------------------------------------------------
 
-class _Drop(Exception):
+class Drop(Exception):
     def __init__(self, reason: str):
         super().__init__(reason)
         self.reason = reason
@@ -208,10 +208,11 @@ def _preview(scene):
     return SimulatedScene(scene, ego, tracks)
 
 
-def _draw_base(rng, cfg: WorldConfig, pcfg: PairsConfig, iv):
-    """(base scene, its factual simulation, key frame, key step, redraws) for ``iv``."""
+def draw_base(rng, cfg: WorldConfig, pcfg: PairsConfig, base, split: str = "val", full_length: bool = False):
+    """(base scene, its factual simulation, key frame, key step, redraws) for an intervention's
+    ``Base``, from ``split``'s latents; the scene is cut after the key frame's future unless
+    ``full_length`` (the world's onset scenes keep all their frames)."""
     draw = oracle_latents if getattr(cfg, "decorrelated", False) else draw_latents
-    base = iv.base
     force = dict(base.force)
     if force.get("ped_at_crosswalk") is False:  # the exposure oracle's crosswalk pedestrians cross at its anchor
         force["cross_at_anchor"] = False
@@ -219,7 +220,7 @@ def _draw_base(rng, cfg: WorldConfig, pcfg: PairsConfig, iv):
         force["brake_at_anchor"] = False
     for redraw in range(pcfg.base_tries):
         num_frames = int(rng.integers(cfg.min_frames, cfg.max_frames + 1))
-        latents = draw(rng, cfg, "val", num_frames)
+        latents = draw(rng, cfg, split, num_frames)
         if latents.road_type not in base.roads:
             continue
         if base.crosswalk and not (latents.road_type in JUNCTIONS or latents.midblock_crosswalk):
@@ -235,19 +236,20 @@ def _draw_base(rng, cfg: WorldConfig, pcfg: PairsConfig, iv):
                 if k is None:
                     continue
             step = _key_step(scene, k)
-            scene = _truncate(scene, min(scene.steps, step + FUTURE_STEPS * int(round(0.5 / scene.dt)) + HORIZON_STEPS + 1))
+            if not full_length:
+                scene = _truncate(scene, min(scene.steps, step + FUTURE_STEPS * int(round(0.5 / scene.dt)) + HORIZON_STEPS + 1))
             factual = run_scene(scene, cfg.collision_margin)
         except SceneFailed:
-            raise _Drop("scene_failed") from None
+            raise Drop("scene_failed") from None
         if base.anchor and not pcfg.anchor_min_m <= (_anchor_ahead(factual, base.anchor, step) or -1.0) <= pcfg.anchor_max_m:
             continue  # a repair moved the ego: the anchor is out of the window in the factual arm
         if base.lead and not _lead_in_range(factual, step):
             continue
         return scene, factual, k, step, redraw
-    raise _Drop("no_base")
+    raise Drop("no_base")
 
 
-def _other_agents_differ(fact, inter, base, edit, step: int) -> str | None:
+def other_agents_differ(fact, inter, base, edit, step: int) -> str | None:
     """Why the two arms' agents other than the intervened one are not the same, or None."""
     n_base = len(base.specs)
 
@@ -280,26 +282,26 @@ def expert_response(fact, inter, step: int) -> float:
 
 
 def make_pair(cfg: WorldConfig, pcfg: PairsConfig, name: str, shard: int, attempt: int, pair_id: int):
-    """-> ([factual, intervened] DrivingSamples, response m, base redraws); raises _Drop(reason)."""
+    """-> ([factual, intervened] DrivingSamples, response m, base redraws); raises Drop(reason)."""
     iv = INTERVENTIONS[name]
     key = [int(cfg.seed), int(pcfg.seed), zlib.crc32(name.encode()), shard, attempt]
-    base, fact, k, step, redraws = _draw_base(np.random.default_rng(np.random.SeedSequence(key + [0])), cfg, pcfg, iv)
+    base, fact, k, step, redraws = draw_base(np.random.default_rng(np.random.SeedSequence(key + [0])), cfg, pcfg, iv.base)
     factual = Factual(base, fact, step, np.random.default_rng(np.random.SeedSequence(key + [1])), pcfg.onset_lead_s, pcfg.placement_tries)
     try:
         edit = iv.apply(factual)
         inter = run_scene(edit.scene, cfg.collision_margin, replay=fact.ego, replay_steps=step + 1)
     except Unplaceable as e:
-        raise _Drop(e.reason) from None
+        raise Drop(e.reason) from None
     except SceneFailed:
-        raise _Drop("scene_failed") from None
-    reason = _other_agents_differ(fact, inter, base, edit, step)
+        raise Drop("scene_failed") from None
+    reason = other_agents_differ(fact, inter, base, edit, step)
     if reason:
-        raise _Drop(reason)
+        raise Drop(reason)
     response = expert_response(fact, inter, step)
     if iv.kind == "causal" and response < pcfg.response_floor:
-        raise _Drop("weak_response")
+        raise Drop("weak_response")
     if iv.kind == "spurious" and response >= pcfg.spurious_tolerance:
-        raise _Drop("expert_responded")
+        raise Drop("expert_responded")
     scene_name = f"{name}-{pair_id:05d}"
     samples = []
     for arm, sim in (("factual", fact), ("intervened", inter)):
@@ -335,7 +337,7 @@ def generate_shard(cfg: WorldConfig, pcfg: PairsConfig, name: str, shard: int, n
             samples += pair
             responses.append(response)
             redraws += n
-        except _Drop as e:
+        except Drop as e:
             dropped[e.reason] = dropped.get(e.reason, 0) + 1
         attempt += 1
     return samples, {"attempts": attempt, "kept": num_pairs, "dropped": dict(sorted(dropped.items())),

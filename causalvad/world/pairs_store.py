@@ -37,7 +37,7 @@ from causalvad.data.fingerprint import world_fingerprint, world_record
 from causalvad.data.store import StoreError, StoreWriter, list_splits, open_store
 from causalvad.jsonfile import write_json
 from causalvad.threads import default_threads
-from causalvad.world.config import WorldConfig
+from causalvad.world.config import LATER_FIELDS, WorldConfig
 from causalvad.world.interventions import INTERVENTIONS
 from causalvad.world.pairs import GENERATOR, PairsConfig, check_interventions, generate_shard
 
@@ -62,7 +62,7 @@ def read_world_config(data) -> WorldConfig:
     if not isinstance(meta.get("config"), dict):
         raise StoreError(f"{manifest}: field 'meta.config' is {meta.get('config')!r}; expected the world config")
     try:
-        return from_dict(WorldConfig, meta["config"]).validate()
+        return from_dict(WorldConfig, {**LATER_FIELDS, **meta["config"]}).validate()
     except ConfigError as e:
         raise ConfigError(f"{manifest}: field 'meta.config': {e}") from None
 

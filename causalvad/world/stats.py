@@ -84,7 +84,7 @@ ROWS = (
 def _read_split(root: Path, split: str) -> dict:
     store = open_store(root, split)
     manifest = store.manifest
-    commands, futures, status, contexts, scenes, labels = [], [], [], [], [], []
+    commands, futures, status, contexts, scenes, labels, boxes, velocities, counts = [], [], [], [], [], [], [], [], []
     for index in range(manifest["num_shards"]):
         path = root / split / manifest["shards"][str(index)]["file"]
         try:
@@ -95,11 +95,15 @@ def _read_split(root: Path, split: str) -> dict:
                 contexts += [json.loads(str(c)) for c in npz["context"]]
                 scenes += [str(x) for x in npz["scene"]]
                 labels.append(npz["labels"])
+                boxes.append(npz["boxes"])
+                velocities.append(npz["velocities"])
+                counts.append(npz["n_boxes"])
         except (KeyError, ValueError, OSError) as e:
             raise StoreError(f"shard {path} cannot be read for world statistics: {e}") from None
     return {"command": np.concatenate(commands), "ego_future": np.concatenate(futures),
             "ego_status": np.concatenate(status), "context": contexts, "scene": scenes,
-            "labels": np.concatenate(labels)}
+            "labels": np.concatenate(labels), "boxes": np.concatenate(boxes), "velocities": np.concatenate(velocities),
+            "n_boxes": np.concatenate(counts)}
 
 
 def _rate(values: np.ndarray, given: np.ndarray | None = None):

@@ -62,14 +62,14 @@ def test_route_commands_follow_the_route_in_a_turning_scene():
 
 @pytest.mark.parametrize("name", ["lead_braking", "crossing_traffic"])
 def test_pair_arms_share_the_factual_command(name):
-    from causalvad.world.pairs import _Drop, make_pair, pairs_preset
+    from causalvad.world.pairs import Drop, make_pair, pairs_preset
 
     cfg, pcfg = _cfg(), pairs_preset("smoke")
     kept = 0
     for attempt in range(30):
         try:
             (fact, inter), _, _ = make_pair(cfg, pcfg, name, 0, attempt, attempt)
-        except _Drop:
+        except Drop:
             continue
         kept += 1
         assert inter.command == fact.command
