@@ -34,6 +34,7 @@ from causalvad.audit.events import EventConfig, event_arrays
 from causalvad.audit.files import FILE_ONLY_REASON, FilePlanner
 from causalvad.audit.files import KIND as FILE_KIND
 from causalvad.audit.responses import MIN_EXPERT_RESPONSE_M, pair_arrays, response_ratio
+from causalvad.data.arms_apart import open_pair_split
 from causalvad.data.fingerprint import world_record
 from causalvad.data.store import frame_count, list_splits, open_store
 from causalvad.engine.pair_mix import check_pairs_apart
@@ -106,7 +107,7 @@ def _event_block(split: str, samples: list, plans: np.ndarray, by: tuple, cfg: A
 def _pair_block(planner, pairs_dir, intervention, limit: int, cfg: AuditConfig, progress: bool) -> dict:
     from causalvad.world.pairs_store import pair_index, prefix_for_pairs  # heavy: scipy, shapely
 
-    store = open_store(pairs_dir, intervention.name)
+    store = open_pair_split(pairs_dir, intervention.name)
     where = Path(pairs_dir) / intervention.name
     samples = [store[i] for i in range(len(store))]
     ids, fact, intv = pair_index(samples, where)

@@ -12,6 +12,7 @@ from causalvad.audit.gap_share import family_gap_shares, gap_share_lines
 from causalvad.audit.mediation import site_mediation, summarize_mediation
 from causalvad.audit.run import AuditConfig, run_audit, save_audit
 from causalvad.cli.common import add_command, count, fit_named_baseline, parse_planners
+from causalvad.data.arms_apart import open_pair_split
 from causalvad.data.fingerprint import world_record
 from causalvad.data.store import open_store
 from causalvad.eval.family_bite import family_bite, family_bite_lines
@@ -161,7 +162,7 @@ def _mediation(model, pairs_dir, kinds: dict, seed: int, progress: bool) -> dict
     """{intervention: summarize_mediation(...)} for each intervention of ``kinds``."""
     summaries = {}
     for name in kinds:
-        arrays = site_mediation(model, open_store(pairs_dir, name), str(Path(pairs_dir) / name), progress=progress)
+        arrays = site_mediation(model, open_pair_split(pairs_dir, name), str(Path(pairs_dir) / name), progress=progress)
         summaries[name] = summarize_mediation(arrays, seed=seed)
     return summaries
 

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from causalvad.atomic import atomic_write_text
 from causalvad.cli.common import add_command, count, fit_named_baseline
+from causalvad.data.arms_apart import open_pair_split
 from causalvad.data.fingerprint import world_record
 from causalvad.data.store import open_store
 from causalvad.jsonfile import dumps
@@ -95,7 +96,8 @@ def _cmd_predict(args) -> int:
     scored = describe_checkpoint(state)
     print(f"predicting with {scored['file']} ({scored['chosen']}, step {scored['step']})", file=sys.stderr)
     for data, split, out in jobs:
-        preds = predict(model, open_store(data, split), batch_size=args.batch_size, limit=args.limit, progress=not args.quiet)
+        store = open_pair_split(data, split) if (Path(data) / "pairs.json").is_file() else open_store(data, split)
+        preds = predict(model, store, batch_size=args.batch_size, limit=args.limit, progress=not args.quiet)
         Path(out).parent.mkdir(parents=True, exist_ok=True)
         save_predictions(out, preds, world=world_record(args.data))
         print(f"wrote {len(preds['token'])} predictions to {out}")

@@ -78,7 +78,7 @@ from causalvad.world.oracle import oracle_latents
 from causalvad.world.scenario import build_scene
 from causalvad.world.simulate import SceneFailed, SimulatedScene, cone_positions, run_scene
 
-GENERATOR = "causalvad.world.pairs/2"  # /2: both arms carry the factual arm's command
+GENERATOR = "causalvad.world.pairs/3"  # /2: both arms carry the factual arm's command; /3: each arm is a scene of its own
 HORIZON_STEPS = 20  # the expert's look-ahead (2 s at 10 Hz) kept after the last future step
 
 
@@ -311,7 +311,9 @@ def make_pair(cfg: WorldConfig, pcfg: PairsConfig, name: str, shard: int, attemp
                               expert_response=response)
         if getattr(cfg, "decorrelated", False):
             sample.context["scene_decorrelated"] = True
-        samples.append(sample.replace(token=f"{scene_name}-{arm}"))
+        # Each arm a scene of its own: a temporal planner must not take the factual arm for the
+        # intervened arm's previous frame (``pairs_store.open_pair_split`` does the same for older folders).
+        samples.append(sample.replace(token=f"{scene_name}-{arm}", scene=f"{scene_name}-{arm}"))
     a, b = samples
     # No leak through the command: with command_source=future each arm's command reads its own
     # expert future, so the intervened arm's would carry part of the response. Both arms take

@@ -264,3 +264,4 @@ def prefix_for_pairs(samples: list, limit_pairs: int, where) -> int:
     ids, fact, intv = pair_index(samples, where)
     keep = slice(0, min(limit_pairs, len(ids)))
     return int(max(fact[keep].max(), intv[keep].max()) + 1) if len(ids) else 0
+

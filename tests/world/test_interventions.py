@@ -68,7 +68,7 @@ def test_every_intervention_is_a_store_of_validated_pairs(pairs):
         for pid, (f, i) in enumerate(arms):
             for s, arm in ((f, "factual"), (i, "intervened")):
                 s.validate()
-                assert s.token == f"{name}-{pid:05d}-{arm}" and s.scene == f"{name}-{pid:05d}"
+                assert s.token == f"{name}-{pid:05d}-{arm}" and s.scene == s.token
                 assert all(k in s.context for k in WORLD_KEYS + PAIR_KEYS)
                 assert (s.context["pair_id"], s.context["arm"], s.context["intervention"]) == (pid, arm, name)
                 assert s.context["intervention_kind"] == entry["kind"] and s.context["split"] == name
