@@ -104,7 +104,9 @@ def test_crossing_pedestrians_cross_at_the_anchor_with_no_paint():
         assert abs(float(np.mean(s)) - (scene.s0 + 40.0)) < 1.5  # where its crosswalk would have been
 
 
-SMALL = ["sensors=[raster]", "num_train=600", "num_val=10", "samples_per_shard=100"]
+# onset_share=0: how the oracles lay out their ordinary scenes is what is compared here; onset
+# scenes are the same plan in every mode (tests/world/test_world_onset.py) and only dilute it.
+SMALL = ["sensors=[raster]", "num_train=600", "num_val=10", "samples_per_shard=100", "onset_share=0"]
 # Of the default world's count, on 600 train frames of the smoke config (seed 0). At this size
 # only crossing pedestrians are frequent enough to test (83 frames, 53 with the expert braking);
 # the measured gap is 4 % / 13 % (80 / 60; 14 % / 17 % before the oracle lent the default
