@@ -62,6 +62,7 @@ ONSET_STREAM = 0x0D5E7  # the 5th SeedSequence word of a scene's onset draws (or
 CAUSE_DRAWS = 1000  # latent draws tried for one holding a cause (a cut-in alone has p >= 0.03)
 CROSSWALK_NEAR_M = (3.0, 6.0)  # the default world's paint, from the jaywalker's crossing line (m along the route)
 CROSSWALK_CLEARANCE_M = 6.0  # the oracle's jaywalker crosses at least this far from any crosswalk
+CAUSES = ("jaywalker", "lead_braking", "cut_in", "crossing_traffic", "crosswalk_pedestrian")  # intervention names
 
 
 def _latent_causes(lat) -> list[str]:
@@ -69,9 +70,6 @@ def _latent_causes(lat) -> list[str]:
     held = {"jaywalker": lat.jaywalk, "lead_braking": lat.lead_braking, "cut_in": lat.cut_in,
             "crossing_traffic": lat.crossing_traffic, "crosswalk_pedestrian": lat.pedestrians and lat.ped_at_crosswalk}
     return [name for name, on in held.items() if on]
-
-
-CAUSES = ("jaywalker", "lead_braking", "cut_in", "crossing_traffic", "crosswalk_pedestrian")
 
 
 def draw_cause(rng: np.random.Generator, cfg: WorldConfig, split: str) -> str:
