@@ -54,9 +54,9 @@ from causalvad.world.config import SPLITS, TRAIN_SPLITS, WorldConfig
 from causalvad.world.frames import build_frames
 from causalvad.world.interventions import INTERVENTIONS, JUNCTIONS, Base, Factual, Unplaceable
 from causalvad.world.latents import draw_latents, junction_share, midblock_crosswalk_share
-from causalvad.world.pairs import Drop, PairsConfig, draw_base, expert_response, other_agents_differ
+from causalvad.world.pairs import Drop, PairsConfig, draw_base, run_intervened
 from causalvad.world.roads import LANE_WIDTH
-from causalvad.world.simulate import SceneFailed, SimulatedScene, run_scene
+from causalvad.world.simulate import SimulatedScene
 
 ONSET_STREAM = 0x0D5E7  # the 5th SeedSequence word of a scene's onset draws (ordinary draws end at the attempt)
 CAUSE_DRAWS = 1000  # latent draws tried for one holding a cause (a cut-in alone has p >= 0.03)
@@ -157,19 +157,11 @@ def _attempt(cfg: WorldConfig, pcfg: PairsConfig, split: str, cause: str, correl
     base_seq, edit_seq, couple_seq, sensor_seq = seq.spawn(4)
     scene, fact, k, step, _ = draw_base(np.random.default_rng(base_seq), cfg, pcfg, onset_base(cfg, cause, correlate), split, full_length=True)
     factual = Factual(scene, fact, step, np.random.default_rng(edit_seq), cfg.onset_lead_s, pcfg.placement_tries)
-    try:
-        edit = INTERVENTIONS[cause].apply(factual)
-        if cause == "jaywalker" and correlate:
-            edit = _couple_jaywalker(cfg, factual, edit, np.random.default_rng(couple_seq))
-        onset = run_scene(edit.scene, cfg.collision_margin, replay=fact.ego, replay_steps=step + 1)
-    except Unplaceable as e:
-        raise Drop(e.reason) from None
-    except SceneFailed:
-        raise Drop("scene_failed") from None
-    reason = other_agents_differ(fact, onset, scene, edit, step)
-    if reason:
-        raise Drop(reason)
-    response = expert_response(fact, onset, step)
+    apply = INTERVENTIONS[cause].apply
+    if cause == "jaywalker" and correlate:
+        def apply(f):
+            return _couple_jaywalker(cfg, f, INTERVENTIONS[cause].apply(f), np.random.default_rng(couple_seq))
+    onset, response = run_intervened(cfg, factual, apply)
     if response < cfg.onset_response_floor:
         raise Drop("weak_response")
     return OnsetScene(cause, correlate, fact, onset, k, response, sensor_seq)

@@ -281,23 +281,29 @@ def expert_response(fact, inter, step: int) -> float:
     return float(np.linalg.norm(fact.ego.xy[fut] - inter.ego.xy[fut], axis=-1).max())
 
 
+def run_intervened(cfg: WorldConfig, factual: Factual, apply) -> tuple[SimulatedScene, float]:
+    """(the intervened arm's simulation, the expert's response m) of ``apply`` (Factual -> Edit):
+    the ego replays the factual arm through the key step; raises Drop(reason)."""
+    try:
+        edit = apply(factual)
+        inter = run_scene(edit.scene, cfg.collision_margin, replay=factual.sim.ego, replay_steps=factual.step + 1)
+    except Unplaceable as e:
+        raise Drop(e.reason) from None
+    except SceneFailed:
+        raise Drop("scene_failed") from None
+    reason = other_agents_differ(factual.sim, inter, factual.scene, edit, factual.step)
+    if reason:
+        raise Drop(reason)
+    return inter, expert_response(factual.sim, inter, factual.step)
+
+
 def make_pair(cfg: WorldConfig, pcfg: PairsConfig, name: str, shard: int, attempt: int, pair_id: int):
     """-> ([factual, intervened] DrivingSamples, response m, base redraws); raises Drop(reason)."""
     iv = INTERVENTIONS[name]
     key = [int(cfg.seed), int(pcfg.seed), zlib.crc32(name.encode()), shard, attempt]
     base, fact, k, step, redraws = draw_base(np.random.default_rng(np.random.SeedSequence(key + [0])), cfg, pcfg, iv.base)
     factual = Factual(base, fact, step, np.random.default_rng(np.random.SeedSequence(key + [1])), pcfg.onset_lead_s, pcfg.placement_tries)
-    try:
-        edit = iv.apply(factual)
-        inter = run_scene(edit.scene, cfg.collision_margin, replay=fact.ego, replay_steps=step + 1)
-    except Unplaceable as e:
-        raise Drop(e.reason) from None
-    except SceneFailed:
-        raise Drop("scene_failed") from None
-    reason = other_agents_differ(fact, inter, base, edit, step)
-    if reason:
-        raise Drop(reason)
-    response = expert_response(fact, inter, step)
+    inter, response = run_intervened(cfg, factual, iv.apply)
     if iv.kind == "causal" and response < pcfg.response_floor:
         raise Drop("weak_response")
     if iv.kind == "spurious" and response >= pcfg.spurious_tolerance:
