@@ -20,6 +20,7 @@ PIP_EXTRA ?=
 EXTRAS ?= nuscenes,faiss,test,highway
 DEMO_OUT ?= demo
 SMOKE_OUT ?= smoke
+TEST_WORKERS ?= 2
 PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 # keep in step with requires-python in pyproject.toml: every dependency installs from wheels there
@@ -42,6 +43,7 @@ help: ## this list
 	@echo "  TORCH_CPU_INDEX=$(TORCH_CPU_INDEX)  TORCH_INDEX_TIMEOUT=$(TORCH_INDEX_TIMEOUT) s"
 	@echo "  PIP_EXTRA=$(PIP_EXTRA)   (extra pip options for the torch install)"
 	@echo "  EXTRAS=$(EXTRAS)"
+	@echo "  TEST_WORKERS=$(TEST_WORKERS)   (pytest-xdist processes of the test targets, one torch thread each; 0: none)"
 	@echo "Needs: make, $(PYTHON) with venv, about 2 GB of disk; 'make clean' removes $(VENV), $(DEMO_OUT)/ and $(SMOKE_OUT)/."
 
 $(VENV)/.installed: pyproject.toml Makefile
@@ -80,14 +82,19 @@ smoke: venv ## the whole pipeline on the smoke preset, closed loop included (abo
 demo: venv ## the main job on the nano world, closed loop included (about 85 min on 2 CPU cores), into demo/
 	$(VENV)/bin/causalvad reproduce --preset nano --out $(DEMO_OUT) --closed-loop
 
+# The suites run in TEST_WORKERS pytest-xdist processes (0: in this process), a test file to a
+# worker so that its module fixtures are built once, each worker at one torch thread: two torch
+# processes with several threads each on the same cores spin against each other.
+PYTEST := OMP_NUM_THREADS=1 $(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile
+
 test: venv ## the default test suite
-	$(PY) -m pytest -q
+	$(PYTEST)
 
 test-slow: venv ## the slow tests only
-	$(PY) -m pytest -q -m slow
+	$(PYTEST) -m slow
 
 test-all: venv ## every test
-	$(PY) -m pytest -q -m "slow or not slow"
+	$(PYTEST) -m "slow or not slow"
 
 clean: ## remove .venv, demo/ and smoke/
 	rm -rf $(VENV) $(DEMO_OUT) $(SMOKE_OUT)
