@@ -40,3 +40,9 @@ def smoke_run_copy(smoke_run, tmp_path):
     out, report = smoke_run
     mine = shutil.copytree(out, tmp_path / "reproduce", symlinks=True)
     return mine, mine / report.relative_to(out)
+
+
+def pytest_collection_modifyitems(items):
+    """Tests marked `first` go to the front: a pytest-xdist worker then starts on the longest file
+    while the other takes the rest, instead of one long file ending the run alone."""
+    items.sort(key=lambda item: item.get_closest_marker("first") is None)  # stable: the rest keep their order
