@@ -9,7 +9,7 @@ from causalvad.world.config import COUNTERFACTUAL_SPLITS, world_preset
 from causalvad.world.generate import generate_world
 from causalvad.world.stats import world_stats
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.first]  # its world takes minutes: a worker starts with it
 
 
 def make_worlds(root, seed=11):
