@@ -15,7 +15,7 @@ from causalvad.scis.dictionary import ConfounderDictionary
 @pytest.mark.slow
 @pytest.mark.first  # the longest test: a worker starts with it
 def test_full_adds_the_ablations_controls_and_cross_paradigm_table(smoke_run_copy):
-    """One smoke `--full` run (about 14 minutes on one core) checks everything `--full` adds."""
+    """One smoke `--full` run (11 to 14 minutes on one core) checks everything `--full` adds."""
     out, _ = smoke_run_copy
     report = reproduce("smoke", out, full=True, sparse_i_stages=2, progress=False)
     tables = json.loads((out / "tables.json").read_text())
